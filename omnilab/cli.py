@@ -1,0 +1,67 @@
+"""The `omnilab` command line.
+
+Each sub-command is a module in `omnilab.commands` with `configure(parser)` and `run(args) -> int`,
+imported only when that command runs, so `omnilab check` never loads Zenoh or pymunk. Every
+`OmnilabError` becomes its message on stderr and its exit code (2 for bad input, 1 for a failed
+run); nothing else is caught, so a bug still shows its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from omnilab.errors import OmnilabError
+
+# name -> (module under omnilab.commands, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "robot": ("robot", "validate a robot description and print its summary"),
+}
+
+
+def add_robot_options(parser: argparse.ArgumentParser) -> None:
+    """The options every command that loads the robot description takes."""
+    parser.add_argument(
+        "--robot", metavar="FILE", default=None, help="robot description (default: shipped 'default')"
+    )
+    parser.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        dest="overrides",
+        help="override a robot description value, e.g. --set limits.max_speed_m_s=0.5",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="omnilab",
+        description="Open experimental platform for a 3-DOF omnidirectional mobile robot.",
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (module_name, help_text) in COMMANDS.items():
+        sub = subparsers.add_parser(name, help=help_text, description=help_text)
+        module = importlib.import_module(f"omnilab.commands.{module_name}")
+        module.configure(sub)
+        sub.set_defaults(_module=module)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code: int = args._module.run(args)
+    except OmnilabError as exc:
+        print(f"omnilab {args.command}: {exc.format_message()}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        return 130
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

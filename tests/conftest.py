@@ -1,0 +1,46 @@
+"""Shared fixtures: a robot on free loopback ports, and child processes that never leak."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from omnilab.launcher import ProcessGroup, loopback_overrides
+from omnilab.robot import Robot, load_robot
+
+REPO = Path(__file__).resolve().parent.parent
+EXAMPLES = REPO / "examples"
+
+# Child processes in tests never ask for SCHED_FIFO: a busy test machine stays responsive.
+os.environ.setdefault("OMNILAB_NO_REALTIME", "1")
+
+
+@pytest.fixture
+def robot() -> Robot:
+    """The shipped default robot."""
+    return load_robot()
+
+
+@pytest.fixture
+def net_overrides() -> list[str]:
+    """`--set` overrides placing every process on a free loopback port, never the defaults."""
+    return loopback_overrides()
+
+
+@pytest.fixture
+def net_robot(net_overrides: list[str]) -> Robot:
+    """The default robot with its network on free loopback ports (same as `net_overrides`)."""
+    return load_robot(None, net_overrides)
+
+
+@pytest.fixture
+def processes(tmp_path: Path) -> Iterator[ProcessGroup]:
+    """Start omnilab processes; all are stopped when the test ends, pass or fail."""
+    group = ProcessGroup(tmp_path / "logs")
+    try:
+        yield group
+    finally:
+        group.close(timeout_s=3.0)
