@@ -83,7 +83,8 @@ def open_session(
         try:
             return zenoh.open(conf)
         except zenoh.ZError as exc:
+            where = network.endpoints.get(process)
             raise ConfigError(
-                f"cannot open Zenoh session for {process} on {network.endpoints.get(process)!r}: {exc}",
+                f"cannot open Zenoh session for {process} on {where!r}: {exc}",
                 source="network",
             ) from None

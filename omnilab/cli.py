@@ -24,7 +24,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
 def add_robot_options(parser: argparse.ArgumentParser) -> None:
     """The options every command that loads the robot description takes."""
     parser.add_argument(
-        "--robot", metavar="FILE", default=None, help="robot description (default: shipped 'default')"
+        "--robot",
+        metavar="FILE",
+        default=None,
+        help="robot description (default: shipped 'default')",
     )
     parser.add_argument(
         "--set",

@@ -7,6 +7,7 @@ waits a bounded time, then SIGKILLs whatever is left.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -29,9 +30,7 @@ def free_port() -> int:
 
 def loopback_overrides(robot_id: str | None = None) -> list[str]:
     """`--set` overrides that put world, IPC-1, IPC-2 and the console on free loopback ports."""
-    out = [
-        f'network.{name}="tcp/127.0.0.1:{free_port()}"' for name in ("world", "ipc1", "ipc2")
-    ]
+    out = [f'network.{name}="tcp/127.0.0.1:{free_port()}"' for name in ("world", "ipc1", "ipc2")]
     if robot_id:
         out.append(f'network.robot_id="{robot_id}"')
     return out
@@ -108,10 +107,8 @@ class ProcessGroup:
             try:
                 child.popen.wait(timeout=timeout_s)
             except subprocess.TimeoutExpired:
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     os.killpg(child.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
                 child.popen.wait(timeout=5.0)
         child.log.close()
         return child.popen.returncode

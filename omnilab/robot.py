@@ -69,7 +69,9 @@ class Wheels:
 
     def check(self) -> None:
         if len(self.wheel) < 3:
-            raise FieldProblem("wheel", f"a holonomic base needs at least 3 wheels, got {len(self.wheel)}")
+            raise FieldProblem(
+                "wheel", f"a holonomic base needs at least 3 wheels, got {len(self.wheel)}"
+            )
         names = [w.name for w in self.wheel]
         for i, name in enumerate(names):
             if names.index(name) != i:
@@ -140,7 +142,11 @@ class Limits:
             ("default_speed_m_s", self.default_speed_m_s, self.max_speed_m_s),
             ("default_accel_m_s2", self.default_accel_m_s2, self.max_accel_m_s2),
             ("default_turn_rate_deg_s", self.default_turn_rate_deg_s, self.max_turn_rate_deg_s),
-            ("default_turn_accel_deg_s2", self.default_turn_accel_deg_s2, self.max_turn_accel_deg_s2),
+            (
+                "default_turn_accel_deg_s2",
+                self.default_turn_accel_deg_s2,
+                self.max_turn_accel_deg_s2,
+            ),
             ("jog_speed_m_s", self.jog_speed_m_s, self.max_speed_m_s),
         ]
         for key, value, limit in pairs:
@@ -222,7 +228,9 @@ class Sonar:
                         f"firing_groups[{g}][{j}]", f"no transducer {index} (there are {n})"
                     )
                 if index in seen:
-                    raise FieldProblem(f"firing_groups[{g}][{j}]", f"transducer {index} fires twice")
+                    raise FieldProblem(
+                        f"firing_groups[{g}][{j}]", f"transducer {index} fires twice"
+                    )
                 seen.add(index)
 
 
@@ -246,7 +254,9 @@ class Rates:
             value = getattr(self, name)
             ratio = value / self.servo_period_s
             if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
-                raise FieldProblem(name, f"must be a whole multiple of servo_period_s ({self.servo_period_s})")
+                raise FieldProblem(
+                    name, f"must be a whole multiple of servo_period_s ({self.servo_period_s})"
+                )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -283,9 +293,13 @@ class Network:
         for name in ("world", "ipc1", "ipc2", "console"):
             value = getattr(self, name)
             if value and "/" not in value:
-                raise FieldProblem(name, f"expected a Zenoh endpoint like 'tcp/127.0.0.1:7447', got {value!r}")
+                raise FieldProblem(
+                    name, f"expected a Zenoh endpoint like 'tcp/127.0.0.1:7447', got {value!r}"
+                )
         if not self.robot_id or any(c in self.robot_id for c in "/*$?# "):
-            raise FieldProblem("robot_id", "must be a non-empty name without '/', '*', '$', '?', '#' or spaces")
+            raise FieldProblem(
+                "robot_id", "must be a non-empty name without '/', '*', '$', '?', '#' or spaces"
+            )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -304,7 +318,7 @@ class Robot:
     rates: Rates = spec(default_factory=Rates)
     serial: Serial = spec(default_factory=Serial)
     network: Network = spec(default_factory=Network)
-    source: str = field(default="<memory>", compare=False, metadata={})
+    source: str = field(default="<memory>", init=False, compare=False)
 
     @property
     def wheel_count(self) -> int:
@@ -386,7 +400,6 @@ def load_robot(
     data = read_toml(path)
     for text in overrides:
         data = _merge(data, parse_override(text))
-    data.pop("source", None)
     robot = load(Robot, data, source=path)
     object.__setattr__(robot, "source", str(path))
     return robot

@@ -129,7 +129,7 @@ class TickStats:
     """Lateness of tick starts past their deadline, and overruns."""
 
     ticks: int = 0
-    overruns: int = 0  # ticks whose work ended after the next deadline
+    overruns: int = 0  # ticks that ended after the next tick's deadline (missed deadlines)
     resyncs: int = 0  # times the schedule fell so far behind it restarted from now
     task_errors: int = 0
     lateness_s: np.ndarray = field(default_factory=lambda: np.zeros(4096))
@@ -145,8 +145,16 @@ class TickStats:
         """Recent lateness percentiles [s] and overrun counts, for the report."""
         n = min(self.ticks, self.lateness_s.size)
         if n == 0:
-            return {"ticks": 0, "overruns": 0, "resyncs": 0, "late_p50_s": 0.0,
-                    "late_p99_s": 0.0, "late_max_s": 0.0, "busy_p99_s": 0.0, "task_errors": 0}
+            return {
+                "ticks": 0,
+                "overruns": 0,
+                "resyncs": 0,
+                "late_p50_s": 0.0,
+                "late_p99_s": 0.0,
+                "late_max_s": 0.0,
+                "busy_p99_s": 0.0,
+                "task_errors": 0,
+            }
         late = self.lateness_s[:n]
         p50, p99 = np.percentile(late, [50, 99])
         return {

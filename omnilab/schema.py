@@ -95,7 +95,9 @@ def _type_name(tp: Any) -> str:
 
 def _load_dataclass(cls: Any, data: Any, *, source: str | Path | None, key: str) -> Any:
     if not isinstance(data, Mapping):
-        raise ConfigError(f"expected a table, got {_describe(data)}", source=source, key=key or None)
+        raise ConfigError(
+            f"expected a table, got {_describe(data)}", source=source, key=key or None
+        )
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - set(fields))
@@ -175,7 +177,9 @@ def _convert(tp: Any, value: Any, meta: Mapping[str, Any], *, source: Any, key: 
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"expected true or false, got {_describe(value)}", source=source, key=key)
+            raise ConfigError(
+                f"expected true or false, got {_describe(value)}", source=source, key=key
+            )
         return value
     if tp is str:
         if not isinstance(value, str):
@@ -204,7 +208,9 @@ def _check_range(number: float, meta: Mapping[str, Any], *, source: Any, key: st
     unit = f" {meta['unit']}" if meta.get("unit") else ""
     if lo is not None:
         if meta.get("min_exclusive") and not number > lo:
-            raise ConfigError(f"must be greater than {lo}{unit}, got {number}", source=source, key=key)
+            raise ConfigError(
+                f"must be greater than {lo}{unit}, got {number}", source=source, key=key
+            )
         if number < lo:
             raise ConfigError(f"must be at least {lo}{unit}, got {number}", source=source, key=key)
     if hi is not None and number > hi:

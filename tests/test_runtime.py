@@ -1,0 +1,165 @@
+"""The runtime scheduler: priority order, periods, event tasks, absolute deadlines, and that
+wall-clock pacing sleeps rather than spins."""
+
+from __future__ import annotations
+
+import resource
+import threading
+import time
+
+import pytest
+
+from omnilab.runtime import Scheduler, Tick, VirtualClock, WallClock
+
+
+def test_tasks_run_in_priority_order_at_their_periods():
+    clock = VirtualClock()
+    sched = Scheduler(clock, 0.001)
+    log: list[tuple[int, str]] = []
+    # Registered out of order on purpose: priority, not registration, decides.
+    sched.add_periodic("report", 0.200, lambda t: log.append((t.index, "report")), priority=30)
+    sched.add_periodic("servo", 0.001, lambda t: log.append((t.index, "servo")), priority=10)
+    sched.add_periodic("kinematics", 0.010, lambda t: log.append((t.index, "kin")), priority=5)
+    sched.run(max_ticks=401)
+    servo = [i for i, name in log if name == "servo"]
+    kin = [i for i, name in log if name == "kin"]
+    report = [i for i, name in log if name == "report"]
+    assert servo == list(range(401))
+    assert kin == list(range(0, 401, 10))  # every 10th tick
+    assert report == [0, 200, 400]  # every 200th tick
+    # Within tick 200 the kinematics (priority 5) runs before servo (10) before report (30).
+    assert [name for i, name in log if i == 200] == ["kin", "servo", "report"]
+
+
+def test_offset_spreads_tasks_over_ticks():
+    sched = Scheduler(VirtualClock(), 0.001)
+    seen: list[int] = []
+    sched.add_periodic("x", 0.010, lambda t: seen.append(t.index), priority=1, offset_ticks=3)
+    sched.run(max_ticks=30)
+    assert seen == [3, 13, 23]
+
+
+def test_periods_must_be_whole_ticks_and_names_unique():
+    sched = Scheduler(VirtualClock(), 0.001)
+    with pytest.raises(ValueError, match="not a whole number of ticks"):
+        sched.add_periodic("bad", 0.0015, lambda t: None, priority=1)
+    sched.add_periodic("a", 0.001, lambda t: None, priority=1)
+    with pytest.raises(ValueError, match="exists already"):
+        sched.add_periodic("a", 0.002, lambda t: None, priority=1)
+
+
+def test_event_task_runs_once_at_the_next_tick_after_its_flag():
+    sched = Scheduler(VirtualClock(), 0.001)
+    served: list[int] = []
+    flag = sched.add_event("rx", lambda t: served.append(t.index), priority=1)
+    sched.run(max_ticks=5)
+    assert served == []
+    flag.set()
+    flag.set()  # two interrupts before the tick: one service drains both
+    sched.run(max_ticks=3)
+    assert served == [5]
+
+
+def test_event_flag_set_from_another_thread_is_served():
+    sched = Scheduler(WallClock(), 0.001)
+    served = threading.Event()
+    flag = sched.add_event("rx", lambda t: served.set(), priority=1)
+    setter = threading.Timer(0.02, flag.set)
+    setter.start()
+    try:
+        sched.run(until=served.is_set, duration_s=2.0)
+    finally:
+        setter.cancel()
+    assert served.is_set()
+
+
+def test_virtual_clock_deadlines_are_absolute_and_deterministic():
+    clock = VirtualClock(start=100.0)
+    sched = Scheduler(clock, 0.001)
+    times: list[float] = []
+    sched.add_periodic("t", 0.001, lambda t: times.append(t.t), priority=1)
+    sched.run(duration_s=1.0)
+    # Deadline k is start + k * tick exactly: no accumulated drift from summing periods.
+    assert len(times) == 1000
+    assert times == [100.0 + k * 0.001 for k in range(1000)]
+    assert clock.now() == pytest.approx(100.999)
+
+
+def test_virtual_run_is_much_faster_than_real_time():
+    sched = Scheduler(VirtualClock(), 0.001)
+    sched.add_periodic("t", 0.001, lambda t: None, priority=1)
+    started = time.perf_counter()
+    sched.run(duration_s=10.0)  # ten simulated seconds
+    assert time.perf_counter() - started < 10.0 / 2  # at least twice real time, far more in fact
+
+
+def test_wall_clock_ticks_keep_absolute_deadlines_and_sleep_rather_than_spin():
+    sched = Scheduler(WallClock(spin_s=0.0), 0.001)
+    ticks: list[Tick] = []
+    sched.add_periodic("t", 0.001, ticks.append, priority=1)
+    cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+    wall0 = time.monotonic()
+    sched.run(duration_s=0.5)
+    wall = time.monotonic() - wall0
+    cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
+    assert len(ticks) == 500
+    start = ticks[0].t
+    assert all(t.t == pytest.approx(start + t.index * 0.001, abs=1e-12) for t in ticks)
+    assert wall >= 0.499  # it cannot finish before the last deadline
+    # Sleeping pacing: far from a whole core (spinning would make cpu close to wall).
+    assert cpu < 0.6 * wall, f"pacing used {cpu:.3f} s of CPU in {wall:.3f} s"
+    summary = sched.stats.summary()
+    assert summary["ticks"] == 500
+
+
+def test_a_failing_task_is_counted_and_the_others_keep_running():
+    errors: list[str] = []
+    sched = Scheduler(VirtualClock(), 0.001, on_error=lambda name, exc: errors.append(name))
+    ran: list[int] = []
+
+    def broken(tick: Tick) -> None:
+        raise RuntimeError("boom")
+
+    sched.add_periodic("broken", 0.001, broken, priority=1)
+    sched.add_periodic("fine", 0.001, lambda t: ran.append(t.index), priority=2)
+    sched.run(max_ticks=3)
+    assert ran == [0, 1, 2]
+    assert errors == ["broken"] * 3
+    assert sched.stats.task_errors == 3
+    assert sched.task_stats()["broken"]["errors"] == 3
+
+
+def test_overruns_are_counted_when_work_exceeds_the_tick():
+    clock = VirtualClock()
+    sched = Scheduler(clock, 0.001)
+    # A task that takes 2.5 ticks of (virtual) time on tick 3 only.
+    sched.add_periodic(
+        "slow", 0.001, lambda t: clock.advance(0.0025) if t.index == 3 else None, priority=1
+    )
+    sched.run(max_ticks=10)
+    # Tick 3 runs 3.0 -> 5.5 ms, past tick 4's deadline (4 ms): a miss. Tick 4 then starts late
+    # at 5.5 ms and ends past its next deadline (5 ms): a second miss. Tick 5 ends at 5.5 < 6 ms.
+    assert sched.stats.overruns == 2
+    assert sched.stats.resyncs == 0
+
+
+def test_far_behind_schedule_resyncs_instead_of_bursting():
+    clock = VirtualClock()
+    sched = Scheduler(clock, 0.001, max_catchup_ticks=20)
+    sched.add_periodic(
+        "stall", 0.001, lambda t: clock.advance(0.5) if t.index == 2 else None, priority=1
+    )
+    sched.run(max_ticks=6)
+    assert sched.stats.resyncs == 1
+    # After the resync the next deadlines are one tick apart from the stall's end.
+    assert sched.deadline(sched.tick) == pytest.approx(clock.now() + 0.0, abs=0.0011)
+
+
+def test_stop_from_another_thread_ends_run():
+    sched = Scheduler(WallClock(), 0.001)
+    sched.add_periodic("t", 0.001, lambda t: None, priority=1)
+    threading.Timer(0.05, sched.stop).start()
+    started = time.monotonic()
+    sched.run(duration_s=10.0)
+    assert time.monotonic() - started < 5.0
