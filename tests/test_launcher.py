@@ -1,0 +1,69 @@
+"""Child processes started by the launcher never outlive their group, whatever they do."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import time
+
+from omnilab.launcher import ProcessGroup, free_port, loopback_overrides, wait_for
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    # A zombie still answers kill(0); it is reaped by wait() in stop().
+    return False
+
+
+def test_close_stops_a_child_that_ignores_sigterm(tmp_path):
+    stubborn = (
+        "import signal, time\nsignal.signal(signal.SIGTERM, signal.SIG_IGN)\ntime.sleep(60)\n"
+    )
+    with ProcessGroup(tmp_path) as group:
+        child = group.start("stubborn", [sys.executable, "-c", stubborn])
+        assert wait_for(child.alive, 2.0)
+        time.sleep(0.2)  # let it install its handler
+    started = time.monotonic()
+    assert not child.alive()
+    assert _gone(child.pid)
+    # SIGTERM was ignored, so close() escalated to SIGKILL.
+    assert child.popen.returncode == -signal.SIGKILL
+    assert time.monotonic() - started < 10
+
+
+def test_close_on_exception_still_stops_children(tmp_path):
+    group = ProcessGroup(tmp_path)
+    try:
+        with group:
+            child = group.start("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"])
+            raise RuntimeError("test failed half-way")
+    except RuntimeError:
+        pass
+    assert not child.alive()
+
+
+def test_a_stopped_child_is_continued_and_terminated(tmp_path):
+    with ProcessGroup(tmp_path) as group:
+        group.start("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"])
+        group.signal("sleeper", signal.SIGSTOP)
+        code = group.stop("sleeper", timeout_s=3.0)
+    assert code == -signal.SIGTERM
+
+
+def test_logs_are_captured_per_child(tmp_path):
+    with ProcessGroup(tmp_path) as group:
+        child = group.start("echo", [sys.executable, "-c", "print('hello from child')"])
+        child.popen.wait(timeout=10)
+    assert "hello from child" in child.tail()
+
+
+def test_free_ports_are_loopback_and_not_the_defaults():
+    ports = {free_port() for _ in range(5)}
+    assert not ports & {7447, 7448, 7449}
+    overrides = loopback_overrides()
+    assert len(overrides) == 3
+    assert all("tcp/127.0.0.1:" in o for o in overrides)
