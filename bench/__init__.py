@@ -1,0 +1,55 @@
+"""Benchmarks: each module measures figures next to the limit they chase, as JSON.
+
+A benchmark module defines `run(quick: bool) -> dict` and ends with
+`if __name__ == "__main__": bench_main(run, "<name>")`, so that
+`python -m bench.<name> [--quick] [--json FILE]` prints and writes its result.
+Benchmarks are not tests: nothing here asserts a machine-dependent time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def percentiles(samples: Any, qs: tuple[float, ...] = (50, 99)) -> dict[str, float]:
+    """p50/p99/max of a sample array, in the samples' unit (name the unit in the caller's key)."""
+    arr = np.asarray(samples, dtype=float)
+    if arr.size == 0:
+        return {**{f"p{int(q)}": float("nan") for q in qs}, "max": float("nan"), "n": 0}
+    out = {f"p{int(q)}": float(np.percentile(arr, q)) for q in qs}
+    out["max"] = float(arr.max())
+    out["n"] = int(arr.size)
+    return out
+
+
+def machine() -> dict[str, Any]:
+    import os
+
+    return {
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
+
+
+def bench_main(run: Callable[[bool], dict[str, Any]], name: str) -> None:
+    parser = argparse.ArgumentParser(prog=f"python -m bench.{name}")
+    parser.add_argument("--quick", action="store_true", help="short run (for smoke tests)")
+    parser.add_argument("--json", metavar="FILE", default=None, help="write the result here")
+    args = parser.parse_args()
+    result = {"benchmark": name, "machine": machine(), **run(args.quick)}
+    text = json.dumps(result, indent=2, default=float)
+    print(text)
+    if args.json:
+        Path(args.json).write_text(text + "\n")
+    sys.exit(0)
