@@ -1,0 +1,240 @@
+"""The sonar filter, one per transducer: spikes rejected, a moving obstacle tracked, lost echoes
+turned into "no valid reading" instead of a stale number.
+
+Model: the range to the nearest reflector changes at a roughly constant rate (a wall while the
+robot drives past, a box coming closer), so a constant-velocity Kalman filter on
+x = [range, range rate] with a white-noise acceleration of std `process_accel_std_m_s2`
+(filterpy's Q_discrete_white_noise) and a range measurement of std `measurement_std_m`.
+
+Spikes (a multipath echo, a neighbour's ping, a person's leg) are readings whose innovation is
+outside the gate: max(gate_m, 3 sqrt(S)), which widens by itself as the prediction grows
+uncertain over lost echoes. A gated reading is not fed to the Kalman filter. But a real step (a
+box that appears) also lands outside the gate, so the last `median_window` raw readings arbitrate:
+when their median is outside the gate too, the majority of recent echoes agree on the new range
+and the track restarts there. With a window of 3, one spike is rejected and a real step is taken
+at its second echo. Feeding the median itself to the filter would delay a moving obstacle by half
+a window, so it only decides.
+
+Lost echoes (no reply, nothing in range, or a late reply) and rejected spikes are misses: the
+filter predicts (its covariance widens) and reports the prediction while misses <= max_misses;
+beyond that the sensor reports no valid reading and the track is dropped, so the next echo starts
+afresh. Time comes in with each reading; nothing here reads a clock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+
+from omnilab.robot import SonarFilter
+
+GATE_SIGMAS = 3.0  # the gate never is narrower than 3 standard deviations of the innovation
+INITIAL_RATE_STD_M_S = 1.0  # [m/s] prior on a new track's range rate: faster than the robot drives
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One sensor's latest output: what it heard and what the filter makes of it."""
+
+    sensor: int
+    t_s: float  # [s] time of the ping this reading belongs to
+    raw_m: float | None  # [m] range from this ping's echo; None: no echo
+    filtered_m: float | None  # [m] the filter's range; None when not valid
+    valid: bool  # a usable range (the filter has a track and not too many misses)
+    age_s: float  # [s] since the last echo the filter accepted (inf: never)
+    misses: int  # consecutive pings without an accepted echo
+    rate_m_s: float = 0.0  # [m/s] range rate (negative: coming closer)
+    std_m: float = math.inf  # [m] standard deviation of filtered_m
+    rejected: bool = False  # this ping's echo was judged a spike
+
+
+@dataclass
+class FilterStats:
+    updates: int = 0
+    spikes: int = 0
+    steps: int = 0  # tracks restarted because the median agreed on a new range
+    misses: int = 0
+    invalidations: int = 0
+
+
+class SonarTrack:
+    """The filter of one transducer."""
+
+    def __init__(self, sensor: int, params: SonarFilter):
+        self.sensor = sensor
+        self.params = params
+        self.kf = KalmanFilter(dim_x=2, dim_z=1)
+        self.kf.H = np.array([[1.0, 0.0]])
+        self._raw: deque[float] = deque(maxlen=params.median_window)
+        self._active = False
+        self._t: float | None = None  # time of the filter state
+        self._t_accepted: float | None = None
+        self.misses = 0
+        self.stats = FilterStats()
+        self.last: Reading = Reading(
+            sensor=sensor,
+            t_s=0.0,
+            raw_m=None,
+            filtered_m=None,
+            valid=False,
+            age_s=math.inf,
+            misses=0,
+        )
+
+    def set_params(self, params: SonarFilter) -> None:
+        """New settings (SENSOR_CTRL); the track keeps its state, the median its last readings."""
+        self.params = params
+        self._raw = deque(self._raw, maxlen=params.median_window)
+
+    @property
+    def active(self) -> bool:
+        return self._active
+
+    def reset(self, t: float) -> Reading:
+        """Forget the track (the sensor was switched off): it reports no valid reading."""
+        self._active = False
+        self._raw.clear()
+        self._t_accepted = None
+        self.misses = 0
+        self.last = Reading(
+            sensor=self.sensor,
+            t_s=t,
+            raw_m=None,
+            filtered_m=None,
+            valid=False,
+            age_s=math.inf,
+            misses=0,
+        )
+        return self.last
+
+    def _start(self, z: float, t: float) -> None:
+        self.kf.x = np.array([[z], [0.0]])
+        self.kf.P = np.diag([self.params.measurement_std_m**2, INITIAL_RATE_STD_M_S**2])
+        self.kf.R = np.array([[self.params.measurement_std_m**2]])
+        self._t = t
+        self._active = True
+
+    def _predict(self, t: float) -> None:
+        assert self._t is not None
+        dt = max(0.0, t - self._t)
+        if dt > 0:
+            self.kf.F = np.array([[1.0, dt], [0.0, 1.0]])
+            self.kf.Q = Q_discrete_white_noise(
+                dim=2, dt=dt, var=self.params.process_accel_std_m_s2**2
+            )
+            self.kf.predict()
+        self._t = t
+
+    def update(self, t: float, raw_m: float | None) -> Reading:
+        """Feed this ping's result (range or None for no echo) taken at time `t` [s]."""
+        p = self.params
+        rejected = False
+        accepted = False
+        if raw_m is not None and not math.isfinite(raw_m):
+            raw_m = None
+        if raw_m is not None:
+            self._raw.append(raw_m)
+        if self._active:
+            self._predict(t)
+        if raw_m is not None:
+            if not self._active:
+                self._start(raw_m, t)
+                accepted = True
+            else:
+                self.kf.R = np.array([[p.measurement_std_m**2]])
+                predicted = float(self.kf.x[0, 0])
+                s_var = float(self.kf.P[0, 0]) + p.measurement_std_m**2
+                gate = max(p.gate_m, GATE_SIGMAS * math.sqrt(s_var))
+                if abs(raw_m - predicted) <= gate:
+                    # z as a (1, 1) column: filterpy 2.0 mis-shapes x from a bare scalar
+                    self.kf.update(np.array([[raw_m]]))
+                    accepted = True
+                else:
+                    median = float(np.median(self._raw))
+                    if len(self._raw) >= 2 and abs(median - predicted) > gate:
+                        self._start(raw_m, t)  # most recent echoes agree: the scene changed
+                        self.stats.steps += 1
+                        accepted = True
+                    else:
+                        rejected = True
+                        self.stats.spikes += 1
+        if accepted:
+            self.misses = 0
+            self._t_accepted = t
+            self.stats.updates += 1
+        else:
+            self.misses += 1
+            self.stats.misses += 1
+            if self._active and self.misses > p.max_misses:
+                self._active = False  # drop the track: report nothing rather than a stale range
+                self._raw.clear()
+                self.stats.invalidations += 1
+        age = math.inf if self._t_accepted is None else t - self._t_accepted
+        if self._active:
+            r = max(0.0, float(self.kf.x[0, 0]))
+            reading = Reading(
+                sensor=self.sensor,
+                t_s=t,
+                raw_m=raw_m,
+                filtered_m=r,
+                valid=True,
+                age_s=age,
+                misses=self.misses,
+                rate_m_s=float(self.kf.x[1, 0]),
+                std_m=math.sqrt(max(0.0, float(self.kf.P[0, 0]))),
+                rejected=rejected,
+            )
+        else:
+            reading = Reading(
+                sensor=self.sensor,
+                t_s=t,
+                raw_m=raw_m,
+                filtered_m=None,
+                valid=False,
+                age_s=age,
+                misses=self.misses,
+                rejected=rejected,
+            )
+        self.last = reading
+        return reading
+
+    def state(self) -> dict[str, float | int | bool | None]:
+        """For the status key: the track and its counters."""
+        r = self.last
+        return {
+            "raw_m": r.raw_m,
+            "filtered_m": r.filtered_m,
+            "valid": r.valid,
+            "age_s": None if math.isinf(r.age_s) else r.age_s,
+            "misses": r.misses,
+            "rate_m_s": r.rate_m_s,
+            "std_m": None if math.isinf(r.std_m) else r.std_m,
+            "updates": self.stats.updates,
+            "spikes": self.stats.spikes,
+            "steps": self.stats.steps,
+            "invalidations": self.stats.invalidations,
+        }
+
+
+class SonarFilterBank:
+    """One track per transducer, sharing the robot's filter settings."""
+
+    def __init__(self, n_sensors: int, params: SonarFilter):
+        self.params = params
+        self.tracks = [SonarTrack(i, params) for i in range(n_sensors)]
+
+    def update(self, sensor: int, t: float, raw_m: float | None) -> Reading:
+        return self.tracks[sensor].update(t, raw_m)
+
+    def set_params(self, params: SonarFilter) -> None:
+        self.params = params
+        for track in self.tracks:
+            track.set_params(params)
+
+    def latest(self) -> list[Reading]:
+        return [t.last for t in self.tracks]

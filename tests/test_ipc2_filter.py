@@ -1,0 +1,126 @@
+"""The per-sensor sonar filter: convergence, spike rejection, tracking, lost echoes."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ipc2_sonar.filter import SonarTrack
+from omnilab.robot import SonarFilter
+
+DT_S = 0.120  # one full cycle of the default schedule on a 1 ms tick (4 groups x 30 ms)
+PARAMS = SonarFilter()  # measurement 0.02 m, accel 2 m/s^2, gate 0.5 m, median 3, 3 misses
+
+
+def test_static_wall_converges_with_the_kalman_noise_reduction() -> None:
+    """Steady state of a constant-velocity Kalman filter with piecewise-constant white
+    acceleration (the Q of Q_discrete_white_noise) is the alpha-beta filter of Kalata's tracking
+    index lambda = sigma_a dt^2 / sigma_r. Here dt = 0.03 s (one group window):
+    lambda = 2 * 0.0009 / 0.02 = 0.09, alpha = -(l^2 + 8 l - (l + 4) sqrt(l^2 + 8 l)) / 8 = 0.345,
+    beta = (l^2 + 4 l - l sqrt(l^2 + 8 l)) / 4 = 0.073.
+    - The filter's own posterior variance is P = K1 R = alpha R: std ratio sqrt(0.345) = 0.587.
+    - On a wall that really is static (no acceleration at all) the output noise is that of a
+      fixed-gain alpha-beta filter on white noise, variance ratio
+      (2 a^2 + 2 b - 3 a b) / (a (4 - 2 a - b)) = 0.276: std ratio sqrt(0.276) = 0.525.
+    """
+    dt = 0.03
+    rng = np.random.default_rng(1)
+    track = SonarTrack(0, PARAMS)
+    true_m = 2.0
+    out = []
+    for k in range(600):
+        r = track.update(k * dt, true_m + rng.normal(0.0, PARAMS.measurement_std_m))
+        out.append(r.filtered_m)
+    assert r.valid and r.misses == 0
+    assert r.std_m / PARAMS.measurement_std_m == pytest.approx(math.sqrt(0.345), rel=0.02)
+    late = np.array(out[100:])
+    assert abs(late.mean() - true_m) < 0.005  # 500 samples of 0.01 m std: mean within 5 mm
+    # measured noise reduction agrees with the derivation (sampling error ~ 1/sqrt(500) ~ 5 %)
+    assert late.std() / PARAMS.measurement_std_m == pytest.approx(0.525, rel=0.2)
+
+
+def test_an_injected_spike_is_rejected() -> None:
+    rng = np.random.default_rng(2)
+    track = SonarTrack(3, PARAMS)
+    for k in range(30):
+        track.update(k * DT_S, 1.5 + rng.normal(0.0, 0.005))
+    spike = track.update(30 * DT_S, 4.2)  # a multipath echo far beyond the wall
+    assert spike.rejected and spike.valid and spike.raw_m == 4.2
+    assert spike.filtered_m == pytest.approx(1.5, abs=0.02)
+    after = track.update(31 * DT_S, 1.5)
+    assert not after.rejected and after.misses == 0
+    assert after.filtered_m == pytest.approx(1.5, abs=0.02)
+    assert track.stats.spikes == 1
+
+
+def test_a_real_step_is_taken_at_its_second_echo() -> None:
+    """A box appearing at 1.0 m in front of a wall at 3.0 m: the first echo looks like a spike,
+    the second makes the median (of 3) agree, and the track restarts at the box."""
+    track = SonarTrack(0, PARAMS)
+    for k in range(20):
+        track.update(k * DT_S, 3.0)
+    first = track.update(20 * DT_S, 1.0)
+    assert first.rejected and first.filtered_m == pytest.approx(3.0, abs=0.01)
+    second = track.update(21 * DT_S, 1.0)
+    assert not second.rejected and second.filtered_m == pytest.approx(1.0, abs=1e-9)
+    assert track.stats.steps == 1
+
+
+def test_a_box_moving_towards_the_robot_is_tracked_with_bounded_lag() -> None:
+    """A box closing at 0.5 m/s from 4 m. A constant-velocity model has no steady-state error on
+    a constant rate (the ramp is in its model), so once the rate is learned the error is the
+    noise's: within 3 filtered std (3 * 0.525 * 5 mm noise ~ 8 mm) plus margin: 2 cm."""
+    rng = np.random.default_rng(3)
+    params = replace(PARAMS, measurement_std_m=0.005)
+    track = SonarTrack(0, params)
+    speed = -0.5  # [m/s]
+    errors = []
+    for k in range(50):
+        t = k * DT_S
+        true_m = 4.0 + speed * t
+        r = track.update(t, true_m + rng.normal(0.0, 0.005))
+        assert r.valid and not r.rejected
+        assert r.filtered_m is not None
+        errors.append(r.filtered_m - true_m)
+    assert max(abs(e) for e in errors[15:]) < 0.02
+    # the rate is learned too, within 3 of the filter's own standard deviations of it
+    rate_std = math.sqrt(track.kf.P[1, 1])
+    assert rate_std < 0.2
+    assert track.last.rate_m_s == pytest.approx(speed, abs=3 * rate_std)
+
+
+def test_lost_echoes_lead_to_invalid_not_stale() -> None:
+    track = SonarTrack(0, PARAMS)
+    for k in range(20):
+        track.update(k * DT_S, 2.0 - 0.3 * k * DT_S)  # closing at 0.3 m/s
+    last_good_t = 19 * DT_S
+    stds = []
+    for m in range(1, PARAMS.max_misses + 1):
+        r = track.update(last_good_t + m * DT_S, None)
+        # still valid for max_misses pings: the prediction (moving on), with a wider std
+        assert r.valid and r.misses == m
+        assert r.age_s == pytest.approx(m * DT_S)
+        assert r.filtered_m == pytest.approx(2.0 - 0.3 * (19 + m) * DT_S, abs=0.01)
+        stds.append(r.std_m)
+    assert stds == sorted(stds) and stds[-1] > stds[0]
+    gone = track.update(last_good_t + (PARAMS.max_misses + 1) * DT_S, None)
+    assert not gone.valid and gone.filtered_m is None
+    assert gone.misses == PARAMS.max_misses + 1
+    # the next echo starts a new track at once, wherever it is
+    back = track.update(last_good_t + 10 * DT_S, 0.8)
+    assert back.valid and back.filtered_m == pytest.approx(0.8)
+
+
+def test_zero_misses_allowed_means_invalid_at_the_first_miss() -> None:
+    track = SonarTrack(0, replace(PARAMS, max_misses=0))
+    track.update(0.0, 1.0)
+    assert not track.update(DT_S, None).valid
+
+
+def test_never_heard_anything_is_invalid() -> None:
+    track = SonarTrack(0, PARAMS)
+    r = track.update(0.0, None)
+    assert not r.valid and r.filtered_m is None and math.isinf(r.age_s)
