@@ -170,6 +170,8 @@ class Overload:
     current_limit_a: float = spec(4.0, min=0.01, max=1000.0, unit="A")
     time_s: float = spec(0.2, min=0.0, max=10.0, unit="s")  # how long above a limit
     stall_speed_rad_s: float = spec(0.5, min=0.0, max=100.0, unit="rad/s")  # wheel "not turning"
+    # Stall: motor current at least this while the wheel is not turning (normal driving < 1 A).
+    stall_current_a: float = spec(2.0, min=0.01, max=1000.0, unit="A")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -1,0 +1,116 @@
+"""Overload check of the joint axes (paper module g): which wheel, why, and a latched trip.
+
+Design
+------
+* Pure and cheap (a few numpy comparisons): meant to run EVERY servo tick with the wheel state
+  servo just produced, so `time_s` is resolved to one tick; the 200 ms report only reads the result.
+* Three conditions per wheel, each with its own timer (robot.overload):
+  following error |target - position| > following_error_limit_rad; motor current |i| >
+  current_limit_a; stall: |i| >= stall_current_a while |wheel speed| < stall_speed_rad_s.
+  Each `update(dt_s, ...)` says the wheels were in that state for `dt_s`; a condition that holds
+  for a total of `time_s` without interruption trips. Dropping below resets that timer to zero.
+* A non-finite measurement counts as above its limit: a broken sensor must not hide an overload.
+* The trip is latched: `update` keeps returning the same `OverloadTrip` (wheel, reason, value,
+  limit) until `reset()`, an explicit operator action. The caller turns it into the emergency stop
+  (duties to zero, mission aborted, an event).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from omnilab.robot import Overload, Robot
+
+REASONS = ("following_error", "current", "stall")
+_EPS_S = 1e-9  # float sums of dt reach time_s a hair early or late; treat as reached
+
+
+@dataclass(frozen=True)
+class OverloadTrip:
+    """Why the e-stop fired."""
+
+    wheel: str
+    wheel_index: int
+    reason: str  # one of REASONS
+    value: float  # the measurement that was above its limit (following error [rad], current [A])
+    limit: float
+    held_s: float  # how long it was above
+
+    @property
+    def message(self) -> str:
+        what = {
+            "following_error": f"following error {self.value:.3g} rad above {self.limit:.3g} rad",
+            "current": f"motor current {self.value:.3g} A above {self.limit:.3g} A",
+            "stall": f"stalled: current {self.value:.3g} A with the wheel not turning",
+        }[self.reason]
+        return f"overload on wheel {self.wheel}: {what} for {self.held_s:.3f} s"
+
+
+class OverloadMonitor:
+    """Per-wheel overload timers with a latched trip."""
+
+    def __init__(self, config: Overload, wheel_names: Sequence[str]):
+        self.config = config
+        self.wheel_names = tuple(wheel_names)
+        self._timers_s = np.zeros((len(REASONS), len(self.wheel_names)))
+        self._trip: OverloadTrip | None = None
+
+    @classmethod
+    def from_robot(cls, robot: Robot) -> OverloadMonitor:
+        return cls(robot.overload, [w.name for w in robot.wheels.wheel])
+
+    @property
+    def tripped(self) -> OverloadTrip | None:
+        return self._trip
+
+    @property
+    def timers_s(self) -> np.ndarray:
+        """(reason, wheel) time each condition has held [s] (copy, for the report)."""
+        return self._timers_s.copy()
+
+    def reset(self) -> None:
+        """Clear the latch and every timer (operator's explicit reset)."""
+        self._trip = None
+        self._timers_s[:] = 0.0
+
+    def update(
+        self,
+        dt_s: float,
+        following_error_rad: Sequence[float] | np.ndarray,
+        current_a: Sequence[float] | np.ndarray,
+        velocity_rad_s: Sequence[float] | np.ndarray,
+    ) -> OverloadTrip | None:
+        """The wheels were in this state for `dt_s`; return the (latched) trip, if any."""
+        if self._trip is not None:
+            return self._trip
+        c = self.config
+        err = np.abs(np.asarray(following_error_rad, dtype=float))
+        cur = np.abs(np.asarray(current_a, dtype=float))
+        vel = np.abs(np.asarray(velocity_rad_s, dtype=float))
+        with np.errstate(invalid="ignore"):
+            above = np.stack(
+                [
+                    ~(err <= c.following_error_limit_rad),
+                    ~(cur <= c.current_limit_a),
+                    ~(cur < c.stall_current_a) & ~(vel >= c.stall_speed_rad_s),
+                ]
+            )
+        self._timers_s = np.where(above, self._timers_s + max(dt_s, 0.0), 0.0)
+        due = above & (self._timers_s >= c.time_s - _EPS_S)
+        if not due.any():
+            return None
+        reason_i, wheel_i = (int(v) for v in np.argwhere(due)[0])
+        value = (err, cur, cur)[reason_i][wheel_i]
+        limit = (c.following_error_limit_rad, c.current_limit_a, c.stall_current_a)[reason_i]
+        self._trip = OverloadTrip(
+            wheel=self.wheel_names[wheel_i],
+            wheel_index=wheel_i,
+            reason=REASONS[reason_i],
+            value=float(value),
+            limit=float(limit),
+            held_s=float(self._timers_s[reason_i, wheel_i]),
+        )
+        return self._trip
