@@ -1,0 +1,124 @@
+"""The drive train of each wheel: PWM amplifier, DC motor, gearbox, wheel, encoder.
+
+Pure model (no pymunk): the plant hands it the traction force each wheel's tyre exerts on the
+floor and gets back the wheel speeds, so the same code is checked alone against the motor
+equations. Per wheel, with duty u, supply Vs, resistance R, torque constant k (= back-EMF
+constant in SI), gear ratio N, efficiency eta, shaft viscous friction b, wheel radius r_w:
+
+    V   = clamp(u, +-max_duty) * Vs                          amplifier (PWM average voltage)
+    i   = clamp((V - k N w) / R, +-I_limit)                  armature, inductance neglected
+    J w' = eta N (k i - b N w) - F r_w                       wheel, J = J_wheel + J_rotor N^2
+
+The inductance is left out because its time constant L/R (typically 0.1..1 ms for a motor of this
+size) is at or below the physics step; the amplifier's current limit is the clamp on i. With
+u = 0 the H-bridge shorts the motor (V = 0), so back-EMF brakes the wheel, as on real hardware.
+The step is explicit Euler; the plant substeps so that dt is far below J R / (eta k^2 N^2).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from omnilab.robot import Robot
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """The numbers of one drive train, gathered from the robot description."""
+
+    supply_voltage_v: float
+    max_duty: float
+    resistance_ohm: float
+    torque_constant_nm_a: float
+    current_limit_a: float
+    gear_ratio: float
+    gear_efficiency: float
+    viscous_friction_nm_s: float  # at the motor shaft
+    inertia_kg_m2: float  # at the wheel: J_wheel + J_rotor N^2
+    wheel_radius_m: float
+    counts_per_motor_rev: int
+
+    @classmethod
+    def from_robot(cls, robot: Robot) -> MotorParams:
+        m = robot.motor
+        return cls(
+            supply_voltage_v=robot.amplifier.supply_voltage_v,
+            max_duty=robot.amplifier.max_duty,
+            resistance_ohm=m.resistance_ohm,
+            torque_constant_nm_a=m.torque_constant_nm_a,
+            current_limit_a=m.current_limit_a,
+            gear_ratio=m.gear_ratio,
+            gear_efficiency=m.gear_efficiency,
+            viscous_friction_nm_s=m.viscous_friction_nm_s,
+            inertia_kg_m2=robot.wheels.inertia_kg_m2 + m.rotor_inertia_kg_m2 * m.gear_ratio**2,
+            wheel_radius_m=robot.wheels.radius_m,
+            counts_per_motor_rev=robot.wheels.encoder_counts_per_rev,
+        )
+
+    def voltage_v(self, duty: float) -> float:
+        """Amplifier output for a duty (saturating at max_duty)."""
+        return max(-self.max_duty, min(self.max_duty, duty)) * self.supply_voltage_v
+
+    def free_speed_rad_s(self, duty: float) -> float:
+        """Steady wheel speed with no load: k i = b w_m and i = (V - k w_m) / R give
+        w_m = k V / (k^2 + b R); the wheel turns N times slower. Valid while |i| < I_limit."""
+        k, r, b = self.torque_constant_nm_a, self.resistance_ohm, self.viscous_friction_nm_s
+        return k * self.voltage_v(duty) / (k * k + b * r) / self.gear_ratio
+
+    def stall_current_a(self, duty: float) -> float:
+        """Current with the wheel held still: V / R, limited by the amplifier."""
+        i = self.voltage_v(duty) / self.resistance_ohm
+        return max(-self.current_limit_a, min(self.current_limit_a, i))
+
+    def stable_step_s(self) -> float:
+        """Explicit Euler is stable below 2 J / c, c the electrical damping at the wheel."""
+        c = (
+            self.gear_efficiency
+            * self.gear_ratio**2
+            * (self.torque_constant_nm_a**2 / self.resistance_ohm + self.viscous_friction_nm_s)
+        )
+        return 2.0 * self.inertia_kg_m2 / c
+
+
+class DriveTrain:
+    """The n drive trains of the robot: wheel speeds, angles and currents, stepped together."""
+
+    def __init__(self, params: MotorParams, n: int):
+        self.p = params
+        self.n = n
+        self.speed_rad_s = [0.0] * n  # wheel speed, positive drives along the wheel direction
+        self.angle_rad = [0.0] * n  # wheel angle since start
+        self.current_a = [0.0] * n
+        self.duty = [0.0] * n
+
+    def set_duties(self, duties: Sequence[float]) -> None:
+        """Duties in [-1, 1] (the amplifier saturates them); missing wheels get 0, NaN gets 0."""
+        for i in range(self.n):
+            d = float(duties[i]) if i < len(duties) else 0.0
+            self.duty[i] = d if math.isfinite(d) else 0.0
+
+    def step(self, traction_n: Sequence[float], dt: float) -> None:
+        """Advance by dt [s] with each tyre pushing the floor with traction_n[i] [N]."""
+        p = self.p
+        k, res, gear = p.torque_constant_nm_a, p.resistance_ohm, p.gear_ratio
+        lim = p.current_limit_a
+        for i in range(self.n):
+            w = self.speed_rad_s[i]
+            w_motor = gear * w
+            current = (p.voltage_v(self.duty[i]) - k * w_motor) / res
+            current = max(-lim, min(lim, current))
+            torque = p.gear_efficiency * gear * (k * current - p.viscous_friction_nm_s * w_motor)
+            torque -= traction_n[i] * p.wheel_radius_m
+            self.current_a[i] = current
+            self.speed_rad_s[i] = w + torque / p.inertia_kg_m2 * dt
+            self.angle_rad[i] += self.speed_rad_s[i] * dt
+
+    def encoder_counts(self) -> tuple[int, ...]:
+        """Counts at the motor shaft, quantised (floor) like a real counter."""
+        scale = self.p.counts_per_motor_rev * self.p.gear_ratio / (2.0 * math.pi)
+        return tuple(math.floor(a * scale) for a in self.angle_rad)
+
+    def rim_speed_m_s(self, i: int) -> float:
+        return self.speed_rad_s[i] * self.p.wheel_radius_m
