@@ -143,7 +143,13 @@ def encode_ping_request(sensors: Sequence[int]) -> bytes:
     return json.dumps({"sensors": [int(s) for s in sensors]}).encode()
 
 
-def decode_ping_request(data: bytes, n_sensors: int) -> tuple[int, ...]:
+@dataclass(frozen=True)
+class PingRequest:
+    sensors: tuple[int, ...]  # fired together
+    single: bool  # asked as {"sensor": i}: the reply is one reading object
+
+
+def decode_ping_request(data: bytes, n_sensors: int) -> PingRequest:
     obj = _json(data, "ping request")
     if not isinstance(obj, dict):
         raise BusError("ping request: expected a JSON object")
@@ -162,7 +168,7 @@ def decode_ping_request(data: bytes, n_sensors: int) -> tuple[int, ...]:
         if s in out:
             raise BusError(f"ping request: sensor {s} listed twice")
         out.append(s)
-    return tuple(out)
+    return PingRequest(sensors=tuple(out), single="sensor" in obj)
 
 
 def _reading_obj(r: PingReading) -> dict[str, Any]:

@@ -18,6 +18,7 @@ from omnilab.errors import OmnilabError
 # name -> (module under omnilab.commands, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "robot": ("robot", "validate a robot description and print its summary"),
+    "sim": ("sim", "run the world process: the robot's hardware and its room, on Zenoh"),
 }
 
 

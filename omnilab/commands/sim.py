@@ -1,0 +1,42 @@
+"""`omnilab sim`: the world process (the robot's hardware and its room) on Zenoh."""
+
+from __future__ import annotations
+
+import argparse
+
+from omnilab.cli import add_robot_options
+from omnilab.robot import load_robot
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_robot_options(parser)
+    parser.add_argument(
+        "--world", metavar="FILE", default=None, help="world file (default: the empty room)"
+    )
+    parser.add_argument(
+        "--check", action="store_true", help="validate the world and robot, print a summary, exit"
+    )
+    parser.add_argument(
+        "--duration", metavar="S", type=float, default=None, help="stop after S seconds"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.worldfile import load_world
+
+    robot = load_robot(args.robot, args.overrides)
+    world = load_world(args.world)
+    if args.check:
+        print(f"{world.name}: valid")
+        print(f"  start: ({world.start.x_m}, {world.start.y_m}) m, {world.start.heading_deg} deg")
+        print(
+            f"  {len(world.wall)} walls, {len(world.box)} boxes, {len(world.circle)} circles, "
+            f"{len(world.event)} events"
+        )
+        for ev in world.events_in_order():
+            print(f"  t = {ev.at} s: {ev.action} {ev.target}")
+        return 0
+    from sim.process import run_world
+
+    run_world(robot, world, duration_s=args.duration)
+    return 0

@@ -1,0 +1,289 @@
+"""The world process: the plant on the wall clock at 1 kHz, wired to Zenoh in a few lines.
+
+Threads: the physics runs in the scheduler (main) thread; Zenoh callbacks run on Zenoh's threads.
+The drive/cmd callback only stores the latest payload (one reference store, no work); the
+physics task decodes it at the next tick. Queryables (sonar/ping, sim/world, sim/edit) take the
+plant's lock briefly, so a ping always sees one consistent world, never one half-stepped.
+The watchdog counts in world time: a command not renewed within amplifier.watchdog_s zeroes the
+amplifiers, like the hardware watchdog of a PWM amplifier.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import signal
+import sys
+import threading
+from dataclasses import dataclass
+from types import FrameType
+from typing import Any
+
+from link.bus import (
+    BusError,
+    PingReading,
+    decode_drive_command,
+    decode_edit,
+    decode_ping_request,
+    encode_drive_state,
+    encode_edit_reply,
+    encode_ping_reply,
+    encode_truth,
+)
+from link.keys import Keys
+from omnilab.errors import ConfigError
+from omnilab.robot import Robot
+from omnilab.runtime import Clock, Scheduler, Tick, WallClock, try_realtime
+from omnilab.schema import load
+from sim.plant import Plant
+from sim.sonar import SonarModel
+from sim.worldfile import Box, Circle, Wall, World
+
+_SHAPES: dict[str, type[Wall] | type[Box] | type[Circle]] = {
+    "wall": Wall,
+    "box": Box,
+    "circle": Circle,
+}
+
+
+@dataclass
+class Counters:
+    """What went wrong, counted instead of raised (fail safe inside the loop)."""
+
+    bad_commands: int = 0
+    wrong_wheel_count: int = 0
+    watchdog_trips: int = 0
+    bad_pings: int = 0
+    bad_edits: int = 0
+    pings: int = 0
+    edits: int = 0
+
+
+class WorldCore:
+    """Plant + sonar + watchdog + command/edit handling, without any Zenoh (testable, reusable)."""
+
+    def __init__(self, robot: Robot, world: World):
+        self.robot = robot
+        self.world = world
+        self.plant = Plant(robot, world)
+        self.sonar = SonarModel(self.plant, robot.sonar, world.sonar)
+        self.lock = threading.Lock()
+        self.counters = Counters()
+        self.latest_cmd: bytes | None = None  # written by the Zenoh callback only
+        self._applied: bytes | None = None
+        self._cmd_t = -math.inf  # world time the applied command was first seen [s]
+        self.cmd_seq = 0
+        self.state_seq = 0
+        self.watchdog = True  # no command yet: amplifiers at zero
+        self.period_s = robot.rates.physics_period_s
+        self.watchdog_s = robot.amplifier.watchdog_s
+
+    def _take_command(self) -> None:
+        raw = self.latest_cmd
+        if raw is not None and raw is not self._applied:
+            self._applied = raw
+            try:
+                cmd = decode_drive_command(raw)
+            except BusError:
+                self.counters.bad_commands += 1
+                return
+            if len(cmd.duties) != self.plant.n:
+                self.counters.wrong_wheel_count += 1
+                return
+            self.plant.set_duties(cmd.duties)
+            self.cmd_seq = cmd.seq
+            self._cmd_t = self.plant.t
+        expired = self.plant.t - self._cmd_t > self.watchdog_s + 1e-9
+        if expired:
+            if not self.watchdog:
+                self.counters.watchdog_trips += 1
+            self.plant.set_duties((0.0,) * self.plant.n)
+        self.watchdog = expired
+
+    def tick(self) -> bytes:
+        """One physics period: command (or watchdog zero), step, and the drive/state payload."""
+        with self.lock:
+            self._take_command()
+            self.plant.step(self.period_s)
+            self.state_seq = (self.state_seq + 1) & 0xFFFFFFFF
+            state = self.plant.drive_state(self.state_seq, self.cmd_seq, self.watchdog)
+        return encode_drive_state(state)
+
+    def truth_payload(self) -> bytes:
+        with self.lock:
+            truth = self.plant.truth()
+        return encode_truth(truth)
+
+    def world_payload(self) -> bytes:
+        with self.lock:
+            geometry = self.plant.geometry()
+        return json.dumps(geometry).encode()
+
+    def handle_ping(self, payload: bytes) -> tuple[bool, bytes]:
+        """(ok, reply payload) for a sonar/ping request."""
+        try:
+            request = decode_ping_request(payload, self.sonar.n)
+        except BusError as exc:
+            self.counters.bad_pings += 1
+            return False, json.dumps({"error": str(exc)}).encode()
+        readings: list[PingReading] = []
+        with self.lock:
+            t = self.plant.t
+            for s in request.sensors:
+                echo = self.sonar.ping(s, t)
+                readings.append(PingReading(s, t, echo, self.sonar.echo_to_range_m(echo)))
+        self.counters.pings += len(readings)
+        return True, encode_ping_reply(readings, single=request.single)
+
+    def handle_edit(self, payload: bytes) -> bytes:
+        """Apply an edit at once (under the lock); the reply says ok or why not."""
+        try:
+            self._edit(payload)
+        except (BusError, ConfigError, KeyError, TypeError, ValueError) as exc:
+            self.counters.bad_edits += 1
+            message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+            return encode_edit_reply(False, str(message))
+        self.counters.edits += 1
+        return encode_edit_reply(True)
+
+    def _edit(self, payload: bytes) -> None:
+        edit = decode_edit(payload)
+        fields: dict[str, Any] = dict(edit.fields or {})
+        if edit.op == "add":
+            cls = _SHAPES.get(edit.shape)
+            if cls is None:
+                raise BusError(f"edit: 'shape' must be one of {', '.join(_SHAPES)}")
+            shape = load(cls, {"id": edit.id, **fields}, source="sim/edit")
+            with self.lock:
+                self.plant.add(shape)
+        elif edit.op == "remove":
+            with self.lock:
+                self.plant.remove(edit.id)
+        elif edit.op == "move":
+            to = fields.get("to_m")
+            angle = fields.get("angle_deg")
+            if not (isinstance(to, list) and len(to) == 2 and all(_num(v) for v in to)):
+                raise BusError("edit: 'move' needs to_m = [x, y]")
+            if angle is not None and not _num(angle):
+                raise BusError("edit: angle_deg must be a number")
+            with self.lock:
+                self.plant.move(edit.id, to, angle)
+        elif edit.op == "push":
+            jx, jy, jw = (fields.get(k, 0.0) for k in ("jx_n_s", "jy_n_s", "j_omega_n_m_s"))
+            if not all(_num(v) for v in (jx, jy, jw)):
+                raise BusError("edit: push needs numbers jx_n_s, jy_n_s, j_omega_n_m_s")
+            with self.lock:
+                self.plant.push(float(jx), float(jy), float(jw))
+        else:  # place
+            x, y, h = (fields.get(k, 0.0) for k in ("x_m", "y_m", "heading_deg"))
+            if not all(_num(v) for v in (x, y, h)):
+                raise BusError("edit: place needs numbers x_m, y_m, heading_deg")
+            with self.lock:
+                self.plant.place(float(x), float(y), math.radians(float(h)))
+
+
+def _num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def run_world(
+    robot: Robot,
+    world: World,
+    *,
+    duration_s: float | None = None,
+    clock: Clock | None = None,
+    log: Any = None,
+) -> dict[str, Any]:
+    """Run the world process until SIGINT/SIGTERM (or duration_s); return its final statistics."""
+    import zenoh  # only the process needs Zenoh
+
+    from link.session import open_session
+
+    out = log or sys.stdout
+
+    def say(text: str) -> None:
+        print(f"[world] {text}", file=out, flush=True)
+
+    core = WorldCore(robot, world)
+    keys = Keys.of(robot.network)
+    say(try_realtime())
+    session = open_session(robot.network, "world")
+    declared: list[Any] = []
+    try:
+
+        def on_cmd(sample: zenoh.Sample) -> None:
+            core.latest_cmd = sample.payload.to_bytes()  # the only work: store it
+
+        def on_ping(query: zenoh.Query) -> None:
+            ok, reply = core.handle_ping(query.payload.to_bytes() if query.payload else b"")
+            if ok:
+                query.reply(keys.sonar_ping, reply)
+            else:
+                query.reply_err(reply)
+
+        def on_world(query: zenoh.Query) -> None:
+            query.reply(keys.sim_world, core.world_payload())
+
+        def on_edit(query: zenoh.Query) -> None:
+            query.reply(
+                keys.sim_edit, core.handle_edit(query.payload.to_bytes() if query.payload else b"")
+            )
+
+        state_pub = session.declare_publisher(
+            keys.drive_state, express=True, congestion_control=zenoh.CongestionControl.DROP
+        )
+        truth_pub = session.declare_publisher(keys.sim_truth)
+        declared += [state_pub, truth_pub]
+        declared.append(session.declare_subscriber(keys.drive_cmd, on_cmd))
+        declared.append(session.declare_queryable(keys.sonar_ping, on_ping))
+        declared.append(session.declare_queryable(keys.sim_world, on_world))
+        declared.append(session.declare_queryable(keys.sim_edit, on_edit))
+        token = session.liveliness().declare_token(keys.alive("world"))
+        declared.append(token)
+
+        sched = Scheduler(clock or WallClock(spin_s=0.0002), robot.rates.physics_period_s)
+
+        def physics(_tick: Tick) -> None:
+            state_pub.put(core.tick())
+
+        def truth(_tick: Tick) -> None:
+            truth_pub.put(core.truth_payload())
+
+        def status(_tick: Tick) -> None:
+            s = sched.stats.summary()
+            say(
+                f"t={core.plant.t:.1f} s late p99 {s['late_p99_s'] * 1e6:.0f} us, "
+                f"overruns {s['overruns']}, watchdog {'on' if core.watchdog else 'off'}"
+            )
+
+        sched.add_periodic("physics", robot.rates.physics_period_s, physics, priority=0)
+        sched.add_periodic("truth", robot.rates.truth_period_s, truth, priority=1)
+        sched.add_periodic("status", 10.0, status, priority=9, offset_ticks=1)
+
+        def stop(_sig: int, _frame: FrameType | None) -> None:
+            sched.stop()
+
+        old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+        say(
+            f"world '{world.name}' robot '{robot.name}' id {robot.network.robot_id} "
+            f"on {robot.network.world}, {1 / robot.rates.physics_period_s:.0f} Hz, "
+            f"{core.plant.substeps} substeps"
+        )
+        try:
+            sched.run(duration_s=duration_s)
+        finally:
+            for s, handler in old.items():
+                signal.signal(s, handler)
+        stats: dict[str, Any] = {
+            "world_time_s": core.plant.t,
+            **sched.stats.summary(),
+            **vars(core.counters),
+        }
+        say("stopped: " + json.dumps(stats))
+        return stats
+    finally:
+        for d in reversed(declared):
+            with contextlib.suppress(Exception):  # closing anyway
+                d.undeclare()
+        session.close()
