@@ -15,8 +15,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-# Below this |dtheta| [rad] the closed forms lose precision (1 - cos x cancels); use the series.
-_SMALL_ANGLE_RAD = 1e-4
+# Below this |dtheta| [rad] use the series (the closed forms divide by dtheta). The closed forms
+# write 1 - cos t as 2 sin^2(t/2), so they do not cancel anywhere above it.
+_SMALL_ANGLE_RAD = 1e-6
 
 
 @dataclass(frozen=True)
@@ -55,7 +56,7 @@ def _arc_coefficients(dtheta_rad: float) -> tuple[float, float]:
     if abs(t) < _SMALL_ANGLE_RAD:
         t2 = t * t
         return 1.0 - t2 / 6.0 + t2 * t2 / 120.0, t / 2.0 - t * t2 / 24.0
-    return math.sin(t) / t, (1.0 - math.cos(t)) / t
+    return math.sin(t) / t, 2.0 * math.sin(0.5 * t) ** 2 / t
 
 
 def se2_exp(pose: Pose2D, dx_m: float, dy_m: float, dtheta_rad: float) -> Pose2D:
