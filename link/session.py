@@ -10,6 +10,7 @@ description (`network.zenoh_config`), merged on top.
 from __future__ import annotations
 
 import json
+import re
 import threading
 from collections.abc import Iterable
 from pathlib import Path
@@ -59,16 +60,33 @@ def zenoh_config(
 
 
 def _merge_file(conf: zenoh.Config, path: Path) -> None:
-    """Merge a user's JSON5 fragment (e.g. TLS, auth) into `conf`, key by top-level key."""
+    """Merge a user's JSON5 fragment (e.g. TLS, auth) into `conf`, only the keys it writes.
+
+    Zenoh fills every key it does not find with its default, so a plain copy of whole sections
+    would undo our lease and endpoints; instead only the keys whose names appear in the file are
+    copied, leaf by leaf (`transport/auth/usrpwd/user`, `transport/link/tls/...`).
+    """
     try:
         extra = zenoh.Config.from_file(str(path))
+        text = path.read_text()
+        data: dict[str, Any] = json.loads(str(extra))
     except Exception as exc:
         raise ConfigError(f"cannot read Zenoh config: {exc}", source=path) from None
-    data: dict[str, Any] = json.loads(extra.get_json(""))
-    text = path.read_text()
-    for top, value in data.items():
-        if top in text:  # only the sections the user actually wrote
-            conf.insert_json5(top, json.dumps(value))
+    try:
+        _merge_written(conf, data, "", text)
+    except zenoh.ZError as exc:
+        raise ConfigError(f"cannot apply Zenoh config: {exc}", source=path) from None
+
+
+def _merge_written(conf: zenoh.Config, data: dict[str, Any], path: str, text: str) -> None:
+    for key, value in data.items():
+        if not re.search(rf"(?<![\w-]){re.escape(key)}(?![\w-])", text):
+            continue  # not written by the user: keep ours
+        sub = f"{path}/{key}" if path else key
+        if isinstance(value, dict) and value:
+            _merge_written(conf, value, sub, text)
+        else:
+            conf.insert_json5(sub, json.dumps(value))
 
 
 _open_lock = threading.Lock()
