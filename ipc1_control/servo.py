@@ -113,7 +113,7 @@ class PidParams:
     derivative_filter_hz: float = spec(50.0, min=0.0, max=1e5, unit="Hz")  # 0: no filter
     kff: float = spec(0.0, min=0.0, max=1e3, unit="duty s/rad")  # velocity feed-forward
     anti_windup: Literal["clamp", "backcalc", "none"] = spec("clamp")
-    # Back-calculation tracking gain [1/s]; 0 means the usual choice ki/kp (1/Ti).
+    # Back-calculation tracking gain 1/Tt [1/s]; 0: Tt = sqrt(Ti Td) (Astrom), or Ti without kd.
     tracking_gain_1_s: float = spec(0.0, min=0.0, max=1e6, unit="1/s")
 
 
@@ -134,8 +134,10 @@ class PidController:
         if p.anti_windup == "backcalc":
             if p.tracking_gain_1_s > 0:
                 self._kt = p.tracking_gain_1_s
+            elif p.kd > 0 and p.kp > 0:
+                self._kt = math.sqrt(p.ki / p.kd)  # Astrom & Hagglund: Tt = sqrt(Ti Td)
             elif p.kp > 0:
-                self._kt = p.ki / p.kp
+                self._kt = p.ki / p.kp  # Tt = Ti
             else:
                 raise ConfigError(
                     "backcalc needs tracking_gain_1_s when kp is 0",
