@@ -21,7 +21,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "check": ("check", "parse and validate task files, print each task's plan summary"),
     "plan": ("plan", "plot a task file's planned path and velocity profiles to a PNG"),
     "sim": ("sim", "run the world process: the robot's hardware and its room, on Zenoh"),
-    "ipc2": ("ipc2", "run the sonar host (IPC-2): sonars fired, filtered, sent to IPC-1"),
 }
 
 
