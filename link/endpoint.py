@@ -303,8 +303,17 @@ class SerialEndpoint:
         self._pending_faults = faults
 
     def peer_time_to_local(self, t_us: int) -> float:
-        """A peer timestamp [us] on our clock [s], using the heartbeat clock-offset estimate."""
-        return t_us * 1e-6 - self._s.clock_offset_s
+        """A peer timestamp [us] on our clock [s].
+
+        Hosts on one machine (or one virtual clock) share the monotonic clock exactly; the
+        heartbeat estimate of the offset is then only half the delay asymmetry of the line,
+        noise that would hide a slow direction. So the estimate is used only when it is larger
+        than `serial.max_age_s`, i.e. when the clocks really are different machines' clocks.
+        """
+        offset = self._s.clock_offset_s
+        if abs(offset) <= self.serial.max_age_s:
+            offset = 0.0
+        return t_us * 1e-6 - offset
 
     # -- tasks --------------------------------------------------------------------------------
     def _rx_task(self, tick: Tick) -> None:
