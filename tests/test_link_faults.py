@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -104,5 +106,5 @@ def test_cut_starts_at_its_time_and_lasts_its_length() -> None:
 def test_delay_and_jitter_keep_byte_order() -> None:
     out = _run("delay=20ms,jitter=15ms", 3, n=500)
     due = [i * 0.001 + d for i, (d, _) in enumerate(out)]
-    assert all(b >= a - 1e-12 for a, b in zip(due, due[1:], strict=False))
+    assert all(b >= a - 1e-12 for a, b in itertools.pairwise(due))
     assert min(d for d, _ in out) >= 0.005 - 1e-12 and max(d for d, _ in out) <= 0.035 + 1e-9

@@ -94,7 +94,7 @@ def test_decoder_raises_only_its_own_error(data: bytes) -> None:
 
 
 def _stream(n: int) -> tuple[bytes, dict[int, tuple[int, Message]]]:
-    """n frames, each message tagged with its index (scan id / t_us) so a receiver can look it up."""
+    """n frames, each tagged with its index (scan id / t_us) so a receiver can look it up."""
     rng = np.random.default_rng(1)
     sent: dict[int, tuple[int, Message]] = {}
     parts = []

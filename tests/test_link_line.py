@@ -130,11 +130,12 @@ def test_commands_arrive_exactly_once_under_30_percent_loss() -> None:
 
     def commander(t: Tick) -> None:
         if len(sent) < 50:
-            cid = p.ipc1.send_reliable(
-                SensorCtrl(0xFF, 20),
-                lambda ok, why, i=len(sent): results.setdefault(i, []).append((ok, why)),
-            )
-            sent.append(cid)
+            i = len(sent)
+
+            def done(ok: bool, why: str) -> None:
+                results.setdefault(i, []).append((ok, why))
+
+            sent.append(p.ipc1.send_reliable(SensorCtrl(0xFF, 20), done))
 
     p.sched.add_periodic("cmd", 0.05, commander, priority=20)
     p.sched.run(until=lambda: len(results) == 50 and p.ipc1.pending_commands == 0, max_ticks=5000)
