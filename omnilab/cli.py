@@ -18,6 +18,7 @@ from omnilab.errors import OmnilabError
 # name -> (module under omnilab.commands, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "robot": ("robot", "validate a robot description and print its summary"),
+    "fault": ("fault", "break the serial line on purpose (a fault profile), clear it, show stats"),
     "check": ("check", "parse and validate task files, print each task's plan summary"),
     "plan": ("plan", "plot a task file's planned path and velocity profiles to a PNG"),
     "sim": ("sim", "run the world process: the robot's hardware and its room, on Zenoh"),
