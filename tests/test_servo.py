@@ -396,3 +396,55 @@ def test_bad_encoder_sample_is_dropped_with_zero_duty(robot: Robot) -> None:
     out = loop.tick(np.array([0.0, math.nan, 0.0]), PeriodDisplacement(1, 0.01, 0.0, 0.0))
     np.testing.assert_array_equal(out.duty, np.zeros(3))
     assert loop.bad_inputs == 1
+
+
+def test_pid_servo_on_three_motor_plants_retraces_the_circle_without_overload(
+    robot: Robot,
+) -> None:
+    # The whole servo chain on three independent wheel motors (wheels off the ground), encoders
+    # quantised to whole counts. A circle commanded as period displacements s(k) (v T, 0, w T) with
+    # s ramping 0 -> 1 -> 0: every wheel's target is the same profile s times its own ratio, and
+    # three identical LINEAR loops (no saturation, asserted) delay that profile identically, so the
+    # measured increments stay proportional to A (v, 0, w): the odometer stays on the circle of
+    # radius v / w, late but not off it, and stops where the command stops. Only the +-1 count
+    # quantisation (2 pi / 40000 rad of wheel = 8 um of rim) separates them.
+    from ipc1_control.overload import OverloadMonitor
+    from omnilab.geometry import se2_exp
+
+    v, omega = 0.3, 0.6
+    r = v / omega
+    period = robot.rates.kinematics_period_s
+    loop = ServoLoop.from_robot(robot)
+    monitor = OverloadMonitor.from_robot(robot)
+    plants = [MotorPlant(robot, substeps=4) for _ in range(3)]
+    ramp, cruise = 30, 250  # periods
+    profile = [k / ramp for k in range(1, ramp + 1)] + [1.0] * cruise
+    profile += profile[ramp - 1 :: -1][1:] + [0.0] * 100  # ramp down, then 1 s at rest
+    commanded = Pose2D(0.0, 0.0, 0.0)
+    worst_radius, worst_duty, worst_error = 0.0, 0.0, 0.0
+    for p, s in enumerate(profile, start=1):
+        d = PeriodDisplacement(p, s * v * period, 0.0, s * omega * period)
+        commanded = se2_exp(commanded, d.dx_m, d.dy_m, d.dtheta_rad)
+        for _ in range(10):
+            counts = [round(pl.angle_wheel / loop.rad_per_count) for pl in plants]
+            out = loop.tick(counts, d)
+            for pl, duty in zip(plants, out.duty, strict=True):
+                pl.step(float(duty), loop.tick_s)
+            currents = [pl.current for pl in plants]
+            assert (
+                monitor.update(loop.tick_s, out.following_error_rad, currents, out.velocity_rad_s)
+                is None
+            )
+            worst_duty = max(worst_duty, float(np.max(np.abs(out.duty))))
+            worst_error = max(worst_error, float(np.max(np.abs(out.following_error_rad))))
+            pose = out.pose
+            worst_radius = max(worst_radius, abs(math.hypot(pose.x_m, pose.y_m - r) - r))
+    assert worst_duty < robot.amplifier.max_duty  # linear all along: the argument above holds
+    assert worst_error < robot.overload.following_error_limit_rad
+    assert worst_radius < 2e-4
+    # 1 s after the command ends the integral's slow pole (~ ki / kp = 2.5 1/s) still leaves a lag,
+    # along the circle; the wheels' remaining following error, through the forward kinematics, is
+    # exactly that missing arc.
+    pose = se2_exp(loop.pose, *loop.kinematics.forward_displacement(out.following_error_rad))
+    assert math.hypot(pose.x_m - commanded.x_m, pose.y_m - commanded.y_m) < 1e-5  # ~1 count
+    assert abs(math.remainder(pose.heading_rad - commanded.heading_rad, 2 * math.pi)) < 1e-5
