@@ -87,30 +87,33 @@ class OverloadMonitor:
         if self._trip is not None:
             return self._trip
         c = self.config
-        err = np.abs(np.asarray(following_error_rad, dtype=float))
-        cur = np.abs(np.asarray(current_a, dtype=float))
-        vel = np.abs(np.asarray(velocity_rad_s, dtype=float))
-        with np.errstate(invalid="ignore"):
-            above = np.stack(
-                [
-                    ~(err <= c.following_error_limit_rad),
-                    ~(cur <= c.current_limit_a),
-                    ~(cur < c.stall_current_a) & ~(vel >= c.stall_speed_rad_s),
-                ]
+        limits = (c.following_error_limit_rad, c.current_limit_a, c.stall_current_a)
+        timers = self._timers_s
+        dt = max(dt_s, 0.0)
+        # Plain floats: for three wheels a Python loop is several times cheaper than numpy calls.
+        for w in range(len(self.wheel_names)):
+            err = abs(float(following_error_rad[w]))
+            cur = abs(float(current_a[w]))
+            vel = abs(float(velocity_rad_s[w]))
+            # `not (x <= limit)` is True for NaN: a broken measurement counts as above.
+            above = (
+                not err <= limits[0],
+                not cur <= limits[1],
+                not cur < limits[2] and not vel >= c.stall_speed_rad_s,
             )
-        self._timers_s = np.where(above, self._timers_s + max(dt_s, 0.0), 0.0)
-        due = above & (self._timers_s >= c.time_s - _EPS_S)
-        if not due.any():
-            return None
-        reason_i, wheel_i = (int(v) for v in np.argwhere(due)[0])
-        value = (err, cur, cur)[reason_i][wheel_i]
-        limit = (c.following_error_limit_rad, c.current_limit_a, c.stall_current_a)[reason_i]
-        self._trip = OverloadTrip(
-            wheel=self.wheel_names[wheel_i],
-            wheel_index=wheel_i,
-            reason=REASONS[reason_i],
-            value=float(value),
-            limit=float(limit),
-            held_s=float(self._timers_s[reason_i, wheel_i]),
-        )
-        return self._trip
+            for r in range(len(REASONS)):
+                timers[r, w] = timers[r, w] + dt if above[r] else 0.0
+        for r in range(len(REASONS)):  # reason order, then wheel order, decides a tie
+            for w in range(len(self.wheel_names)):
+                if timers[r, w] >= c.time_s - _EPS_S and timers[r, w] > 0.0:
+                    values = (following_error_rad, current_a, current_a)[r]
+                    self._trip = OverloadTrip(
+                        wheel=self.wheel_names[w],
+                        wheel_index=w,
+                        reason=REASONS[r],
+                        value=abs(float(values[w])),
+                        limit=float(limits[r]),
+                        held_s=float(timers[r, w]),
+                    )
+                    return self._trip
+        return None

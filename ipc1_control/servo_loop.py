@@ -27,7 +27,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -50,7 +51,12 @@ class ServoOutput:
     target_velocity_rad_s: np.ndarray  # this tick's target increment / tick
     following_error_rad: np.ndarray  # target - position
     pose: Pose2D  # odometer
-    twist: Twist  # measured body twist (forward kinematics of the increments / tick)
+    kinematics: OmniKinematics = field(repr=False, compare=False)
+
+    @cached_property
+    def twist(self) -> Twist:
+        """Measured body twist (forward kinematics of velocity_rad_s), computed when asked."""
+        return self.kinematics.forward(self.velocity_rad_s)
 
     def wheel_state(self, t_s: float, current_a: Sequence[float] | np.ndarray) -> WheelState:
         """The system base's record of this tick (currents come from drive/state)."""
@@ -207,16 +213,21 @@ class ServoLoop:
         increment: np.ndarray,
         target_velocity: np.ndarray | None = None,
     ) -> ServoOutput:
+        # Every array here is fresh or never modified in place again: mark read-only, no copy.
         tv = target_velocity if target_velocity is not None else np.zeros_like(duty)
-        velocity = increment / self.tick_s
         return ServoOutput(
-            duty=frozen_array(duty),
-            target_rad=frozen_array(self._targets),
-            position_rad=frozen_array(position),
-            increment_rad=frozen_array(increment),
-            velocity_rad_s=frozen_array(velocity),
-            target_velocity_rad_s=frozen_array(tv),
-            following_error_rad=frozen_array(self._targets - position),
+            duty=_read_only(duty),
+            target_rad=_read_only(self._targets),
+            position_rad=_read_only(position),
+            increment_rad=_read_only(increment),
+            velocity_rad_s=_read_only(increment / self.tick_s),
+            target_velocity_rad_s=_read_only(tv),
+            following_error_rad=_read_only(self._targets - position),
             pose=self.odometer.pose,
-            twist=self.kinematics.forward(velocity),
+            kinematics=self.kinematics,
         )
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
