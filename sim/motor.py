@@ -12,7 +12,9 @@ constant in SI), gear ratio N, efficiency eta, shaft viscous friction b, wheel r
 The inductance is left out because its time constant L/R (typically 0.1..1 ms for a motor of this
 size) is at or below the physics step; the amplifier's current limit is the clamp on i. With
 u = 0 the H-bridge shorts the motor (V = 0), so back-EMF brakes the wheel, as on real hardware.
-The step is explicit Euler; the plant substeps so that dt is far below J R / (eta k^2 N^2).
+The motor side is explicit Euler (stable while dt < 2 J / c, c = eta N^2 (k^2 / R + b) the
+electrical damping at the wheel: 26 ms for the default robot). The plant couples the tyre to
+the wheel implicitly (see sim/plant.py), because the tyre is far stiffer than the motor.
 """
 
 from __future__ import annotations
@@ -99,21 +101,29 @@ class DriveTrain:
             d = float(duties[i]) if i < len(duties) else 0.0
             self.duty[i] = d if math.isfinite(d) else 0.0
 
+    def motor_torque_nm(self, i: int) -> float:
+        """Torque of motor i at its wheel now [N m]; records its current."""
+        p = self.p
+        w_motor = p.gear_ratio * self.speed_rad_s[i]
+        current = (p.voltage_v(self.duty[i]) - p.torque_constant_nm_a * w_motor) / p.resistance_ohm
+        current = max(-p.current_limit_a, min(p.current_limit_a, current))
+        self.current_a[i] = current
+        return (
+            p.gear_efficiency
+            * p.gear_ratio
+            * (p.torque_constant_nm_a * current - p.viscous_friction_nm_s * w_motor)
+        )
+
+    def advance(self, i: int, torque_nm: float, dt: float) -> None:
+        """Integrate wheel i under a net torque at the wheel [N m] for dt [s]."""
+        self.speed_rad_s[i] += torque_nm / self.p.inertia_kg_m2 * dt
+        self.angle_rad[i] += self.speed_rad_s[i] * dt
+
     def step(self, traction_n: Sequence[float], dt: float) -> None:
         """Advance by dt [s] with each tyre pushing the floor with traction_n[i] [N]."""
-        p = self.p
-        k, res, gear = p.torque_constant_nm_a, p.resistance_ohm, p.gear_ratio
-        lim = p.current_limit_a
         for i in range(self.n):
-            w = self.speed_rad_s[i]
-            w_motor = gear * w
-            current = (p.voltage_v(self.duty[i]) - k * w_motor) / res
-            current = max(-lim, min(lim, current))
-            torque = p.gear_efficiency * gear * (k * current - p.viscous_friction_nm_s * w_motor)
-            torque -= traction_n[i] * p.wheel_radius_m
-            self.current_a[i] = current
-            self.speed_rad_s[i] = w + torque / p.inertia_kg_m2 * dt
-            self.angle_rad[i] += self.speed_rad_s[i] * dt
+            torque = self.motor_torque_nm(i) - traction_n[i] * self.p.wheel_radius_m
+            self.advance(i, torque, dt)
 
     def encoder_counts(self) -> tuple[int, ...]:
         """Counts at the motor shaft, quantised (floor) like a real counter."""

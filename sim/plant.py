@@ -188,29 +188,40 @@ class Plant:
         k_tyre, f_max = self.tyre_stiffness, self.traction_limit_n
         drive = self.drive
         radius = drive.p.wheel_radius_m
+        h_over_j = h / drive.p.inertia_kg_m2
+        # Implicit tyre-wheel coupling: F = k (R w_new - u), w_new = w + (tau_m - F R) h / J
+        # solved for F (below), so the stiff tyre never rings on the light wheel; the body side
+        # (pymunk) stays explicit, stable while k_eff (1/m + l^2 n / I) h < 1 (docs/SIM.md).
+        soften = 1.0 / (1.0 + k_tyre * radius * radius * h_over_j)
         for _ in range(self.substeps):
             angle = body.angle
             c, s = math.cos(angle), math.sin(angle)
             vwx, vwy = body.velocity
             omega = body.angular_velocity
-            # body velocity in the body frame
-            vbx = c * vwx + s * vwy
+            vbx = c * vwx + s * vwy  # body velocity in the body frame
             vby = -s * vwx + c * vwy
+            fx = fy = torque = 0.0  # net tyre force (body frame) and moment on the body
             for i in range(self.n):
                 rx, ry = self.wheel_pos[i]
                 dx, dy = self.wheel_dir[i]
                 # contact-point velocity along the drive direction: d . (v + omega x r)
                 u = dx * (vbx - omega * ry) + dy * (vby + omega * rx)
-                slip = drive.speed_rad_s[i] * radius - u
-                force = max(-f_max, min(f_max, k_tyre * slip))
-                self.slip_m_s[i] = slip
+                tau_m = drive.motor_torque_nm(i)
+                w = drive.speed_rad_s[i]
+                force = k_tyre * (radius * (w + tau_m * h_over_j) - u) * soften
+                force = max(-f_max, min(f_max, force))
+                drive.advance(i, tau_m - force * radius, h)
+                self.slip_m_s[i] = drive.speed_rad_s[i] * radius - u
                 self.traction_n[i] = force
-                body.apply_force_at_local_point((force * dx, force * dy), (rx, ry))
-            body.apply_force_at_world_point(
-                (-self.drag_n_s_m * vwx, -self.drag_n_s_m * vwy), body.position
+                fx += force * dx
+                fy += force * dy
+                torque += rx * force * dy - ry * force * dx
+            # world-frame force at the centre: tyres (rotated) minus the floor's drag
+            body.force = (
+                c * fx - s * fy - self.drag_n_s_m * vwx,
+                s * fx + c * fy - self.drag_n_s_m * vwy,
             )
-            body.torque -= self.drag_n_m_s * omega
-            drive.step(self.traction_n, h)
+            body.torque = torque - self.drag_n_m_s * omega
             self.space.step(h)
         self.t += dt
 

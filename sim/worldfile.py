@@ -133,7 +133,7 @@ class Physics:
     tyre_stiffness_n_s_m: float = spec(10000.0, min=1.0, max=1e6, unit="N s/m")
     drag_n_s_m: float = spec(2.0, min=0.0, max=1e4, unit="N s/m")  # rolling resistance, linear
     drag_n_m_s: float = spec(0.2, min=0.0, max=1e4, unit="N m s/rad")  # rolling resistance, yaw
-    substeps: int = spec(8, min=1, max=100)  # per physics period, for the stiff tyre
+    substeps: int = spec(2, min=1, max=100)  # pymunk steps per physics period
     wall_friction: float = spec(0.3, min=0.0, max=3.0)  # chassis rubbing along a wall
     collision_slop_m: float = spec(0.0005, min=0.0, max=0.05, unit="m")  # allowed overlap
 
