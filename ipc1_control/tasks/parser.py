@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import itertools
 import re
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -60,6 +61,10 @@ TERMINAL_NAMES = {
 
 # The code part of a line: everything before a '#' that is not inside double quotes.
 _CODE = re.compile(r'^((?:[^"#\n]|"[^"\n]*"?)*)')
+
+
+def _is_word(char: str) -> bool:
+    return len(char) == 1 and (char.isalnum() or char in "_.")
 
 
 def code_of(line: str) -> str:
@@ -126,7 +131,11 @@ class MissionParser:
         return self._descriptions.get(terminal, terminal.lower())
 
     def describe_all(self, terminals: set[str] | frozenset[str]) -> str:
-        items = sorted({self.describe(t) for t in terminals}, key=lambda s: (s.startswith("'"), s))
+        end = TERMINAL_NAMES["$END"]
+        items = sorted(
+            {self.describe(t) for t in terminals},
+            key=lambda s: (s == end, not s.startswith("'"), s),  # keywords, values, end
+        )
         if len(items) == 1:
             return items[0]
         if len(items) == 2:
@@ -138,14 +147,44 @@ class MissionParser:
     def parse_line(self, line: str, *, source: str, lineno: int) -> Tree[Token] | None:
         """The statement tree of one line, or None for a blank or comment-only line."""
         try:
-            tree = self.lark.parse(line)
+            interactive = self.lark.parse_interactive(line)
+            tokens = list(interactive.iter_parse())
+            tree = interactive.feed_eof()
         except UnexpectedInput as exc:
             raise self._syntax_error(exc, line, source=source, lineno=lineno) from None
+        self._check_spacing(tokens, line, source=source, lineno=lineno)
         if not tree.children:
             return None
         child = tree.children[0]
         assert isinstance(child, Tree)
         return child
+
+    def _check_spacing(self, tokens: list[Token], line: str, *, source: str, lineno: int) -> None:
+        """Words must be separated: `rotateto 90` is not `rotate to 90`, `speed0.5` no statement.
+
+        The lexer ignores spaces, so it would happily split a glued word into keywords.
+        """
+        for before, after in itertools.pairwise(tokens):
+            end, begin = before.end_pos or 0, after.start_pos or 0
+            if end != begin or end == 0:
+                continue
+            if not (_is_word(line[end - 1]) and _is_word(line[begin])):
+                continue
+            start = before.start_pos or 0
+            while start > 0 and _is_word(line[start - 1]):
+                start -= 1
+            m = re.match(r"[^\s#]+", line[start:])
+            glued = m.group(0) if m else str(before) + str(after)
+            if not line[:start].strip():
+                raise SourceError(
+                    self.unknown_statement(glued), source=source, line=lineno, column=start + 1
+                )
+            raise SourceError(
+                f"expected a space between '{before}' and '{after}'",
+                source=source,
+                line=lineno,
+                column=(after.column or 1),
+            )
 
     def _syntax_error(
         self, exc: UnexpectedInput, line: str, *, source: str, lineno: int
@@ -161,6 +200,13 @@ class MissionParser:
         column = getattr(exc, "column", None)
         if not isinstance(column, int) or column < 1:
             column = len(code) + 1
+        if not at_end:
+            # An error inside a word (`rotatex`, `line tox`) is about the whole word.
+            moved = column
+            while column > 1 and _is_word(line[column - 2]) and _is_word(line[column - 1 : column]):
+                column -= 1
+            if column != moved:
+                expected = self._accepts(line[: column - 1]) or expected
         if at_end:
             prefix, got = code.strip(), None
         else:
@@ -175,6 +221,16 @@ class MissionParser:
         if got is not None:
             message += f", got '{got}'"
         return SourceError(message, source=source, line=lineno, column=column)
+
+    def _accepts(self, prefix: str) -> set[str]:
+        """The terminals the parser accepts after `prefix` (empty if the prefix itself fails)."""
+        try:
+            interactive = self.lark.parse_interactive(prefix)
+            for _ in interactive.iter_parse():
+                pass
+            return set(interactive.accepts())
+        except UnexpectedInput:
+            return set()
 
     def unknown_statement(self, word: str) -> str:
         known = [*self.keywords]
