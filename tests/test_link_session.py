@@ -1,0 +1,73 @@
+"""Zenoh sessions: config from the robot description, user/password auth from a JSON5 file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from link.session import open_session, zenoh_config
+from omnilab.launcher import free_port, wait_for
+from omnilab.robot import Robot, load_robot
+
+
+def test_peer_mode_loopback_endpoints_no_multicast(net_overrides: list[str]) -> None:
+    robot = load_robot(None, [*net_overrides, "network.lease_s=1.0"])
+    conf = zenoh_config(robot.network, "ipc1")
+    assert json.loads(conf.get_json("mode")) == "peer"
+    assert json.loads(conf.get_json("listen/endpoints")) == [robot.network.ipc1]
+    assert set(json.loads(conf.get_json("connect/endpoints"))) == {
+        robot.network.world,
+        robot.network.ipc2,
+    }
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(conf.get_json("transport/link/tx/lease")) == 1000  # a hung peer: ~1 s
+
+
+def _auth_robot(tmp_path: Path, ports: tuple[int, int], name: str, password: str) -> Robot:
+    users = tmp_path / "users.txt"
+    users.write_text("ipc1:secret\nipc2:secret\n")
+    conf = tmp_path / f"{name}.json5"
+    usrpwd = {"user": name, "password": password, "dictionary_file": str(users)}
+    conf.write_text(json.dumps({"transport": {"auth": {"usrpwd": usrpwd}}}))  # JSON is JSON5
+    return load_robot(
+        None,
+        [
+            f'network.ipc1="tcp/127.0.0.1:{ports[0]}"',
+            f'network.ipc2="tcp/127.0.0.1:{ports[1]}"',
+            'network.world=""',
+            f'network.zenoh_config="{conf}"',
+        ],
+    )
+
+
+@pytest.mark.parametrize(("password", "connects"), [("secret", True), ("wrong", False)])
+def test_user_password_auth_refuses_a_wrong_password(
+    tmp_path: Path, password: str, connects: bool
+) -> None:
+    ports = (free_port(), free_port())
+    a_robot = _auth_robot(tmp_path, ports, "ipc1", "secret")
+    b_robot = _auth_robot(tmp_path, ports, "ipc2", password)
+    got: list[bytes] = []
+    with open_session(a_robot.network, "ipc1") as a, open_session(b_robot.network, "ipc2") as b:
+        sub = a.declare_subscriber("omnilab/auth-test", lambda s: got.append(s.payload.to_bytes()))
+
+        def delivered() -> bool:
+            b.put("omnilab/auth-test", b"hello")
+            return bool(got)
+
+        assert wait_for(delivered, 3.0 if connects else 2.0, interval_s=0.1) is connects
+        assert bool(list(a.info.peers_zid())) is connects
+        sub.undeclare()
+
+
+def test_an_unreadable_zenoh_config_is_a_clear_error(tmp_path: Path) -> None:
+    from omnilab.errors import ConfigError
+
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ transport: ")
+    robot = load_robot(None, [f'network.zenoh_config="{bad}"'])
+    with pytest.raises(ConfigError) as err:
+        zenoh_config(robot.network, "ipc1")
+    assert "bad.json5" in str(err.value)
