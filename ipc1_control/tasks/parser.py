@@ -208,6 +208,9 @@ class MissionParser:
             if column != moved:
                 expected = self._accepts(line[: column - 1]) or expected
         if at_end:
+            # Point at the last word written: the one the missing word should follow.
+            words = list(re.finditer(r'"[^"\n]*"?|[^\s"]+', code))
+            column = words[-1].start() + 1 if words else len(code) + 1
             prefix, got = code.strip(), None
         else:
             prefix = line[: column - 1].strip()
