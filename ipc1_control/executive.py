@@ -1,0 +1,573 @@
+"""The IPC-1 executive: the paper's periodic processes as plain task functions (section 4).
+
+`Controller` holds the three shared bases and one function per task of the paper; the scheduler
+(omnilab.runtime) calls them in priority order on the 1 ms base tick:
+
+    priority 0  kinematics   every 10th tick, BEFORE servo (paper h): next period's displacement
+    priority 1  servo        every tick (paper i): 1/10 of the period displacement, inverse
+                             kinematics, PID per wheel, duties out, odometer, overload check
+    priority 2  sensor recv  on the serial interrupt flag (paper f): the SerialEndpoint's event task
+    priority 3  commands     on the command flag: operator commands, applied between ticks' work
+    priority 4  mission      every 10 ms (paper b, d, e): mission runner, jog, link state
+    priority 5  report       every 200 ms (paper g): the status snapshot
+
+There is NO Zenoh here: the world is reached through a `DriveBus` (send duties / latest state),
+the report and events leave through two callbacks, so a virtual-clock run drives this same class
+in-process and the host (ipc1_control/host.py) wires it to Zenoh in a few lines.
+
+Why the overload check runs in servo (every tick) and not in the 200 ms report: the paper puts it in
+the report, but `overload.time_s` is 0.2 s, so checking at 200 ms could let an overload run 0.4 s;
+the check is a few numpy comparisons, cheap enough for every tick. The report only reads the trip.
+
+The 1 ms path allocates little: three-element numpy arrays, no JSON, no dicts; the report builds
+its JSON-ready dict every 200 ms only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import threading
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from ipc1_control.bases import (
+    LinkState,
+    Mode,
+    PeriodDisplacement,
+    PlanningBase,
+    SensorBase,
+    SonarReading,
+    SystemBase,
+    WheelState,
+    frozen_array,
+)
+from ipc1_control.jog import JogController
+from ipc1_control.kinematics import Odometer, OmniKinematics
+from ipc1_control.overload import OverloadMonitor
+from ipc1_control.planning import Interpolator, Plan
+from ipc1_control.servo import make_controllers
+from link.bus import DriveState
+from link.frames import SonarScan
+from omnilab.geometry import Pose2D, Twist
+from omnilab.robot import Robot
+from omnilab.runtime import EventFlag, Scheduler, Tick
+
+# Task priorities (lower runs first within a tick).
+PRIO_KINEMATICS = 0
+PRIO_SERVO = 1
+PRIO_SENSOR = 2
+PRIO_COMMANDS = 3
+PRIO_MISSION = 4
+PRIO_REPORT = 5
+
+EVENT_HISTORY = 256  # events kept for `status` and tests
+
+
+class DriveBus(Protocol):
+    """The drive bus as IPC-1 sees it: duties out, the world's latest state in."""
+
+    def send_duties(self, duties: Sequence[float], t_s: float) -> None:
+        """Send one PWM duty per wheel (already saturated)."""
+        ...
+
+    def latest_state(self) -> DriveState | None:
+        """The newest drive state received (None before the first)."""
+        ...
+
+
+class Recorder(Protocol):
+    """The recording hook (MCAP in a later round): the executive only hands it records."""
+
+    def start(self, path: str) -> None: ...
+
+    def stop(self) -> None: ...
+
+    @property
+    def active(self) -> bool: ...
+
+    def write(self, channel: str, t_s: float, record: dict[str, Any]) -> None: ...
+
+
+@dataclass(frozen=True)
+class KinematicsStatus:
+    """What kinematics did last period: which plan and how far (read by the mission step).
+
+    An adapter: bases.PlanningBase has no writer slot for kinematics, whose progress the mission
+    needs to know when a plan is finished; kinematics publishes it here, read-only to the rest.
+    """
+
+    plan_id: int = 0
+    k: int = 0  # periods of the plan executed
+    n: int = 0  # periods the plan has
+    jogging: bool = False
+
+    @property
+    def plan_done(self) -> bool:
+        return self.k >= self.n
+
+
+class Refusal(Exception):
+    """A command refused before anything changed: `reason` goes back to the operator."""
+
+    def __init__(self, reason: str):
+        self.reason = reason
+        super().__init__(reason)
+
+
+def _noop_publish(_: dict[str, Any]) -> None:
+    return None
+
+
+class Controller:
+    """IPC-1's bases and task functions; wire `install(scheduler)` or call the tasks yourself."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        drive: DriveBus,
+        *,
+        endpoint: Any | None = None,
+        publish_status: Callable[[dict[str, Any]], None] = _noop_publish,
+        publish_event: Callable[[dict[str, Any]], None] = _noop_publish,
+        recorder: Recorder | None = None,
+    ):
+        from ipc1_control.mission import MissionRunner  # mission imports this module's types
+
+        self.robot = robot
+        self.drive = drive
+        self.endpoint = endpoint
+        self.publish_status = publish_status
+        self.publish_event = publish_event
+        self.recorder = recorder
+        names = [w.name for w in robot.wheels.wheel]
+        self.n = len(names)
+        self.wheel_names = tuple(names)
+        self.servo_dt_s = robot.rates.servo_period_s
+        self.period_s = robot.rates.kinematics_period_s
+        self.subdivisions = robot.rates.ticks(self.period_s)  # paper: 10 parts per period
+
+        # The three shared-memory bases, one writer each.
+        self.system = SystemBase(names)
+        self.planning = PlanningBase()
+        self.sensor = SensorBase(len(robot.sonar.transducer))
+        self._sys = self.system.claim_writer("executive control core")
+        self._sensor_w = self.sensor.claim_writer("sensor receive")
+        planning_w = self.planning.claim_writer("mission step")
+
+        # Control core (kinematics + servo + odometer + overload).
+        self.kinematics = OmniKinematics.from_robot(robot)
+        self.odometer = Odometer(self.kinematics)
+        self.controllers = make_controllers(robot)
+        self.overload = OverloadMonitor.from_robot(robot)
+        self.interpolator = Interpolator()
+        self._plan_id_seen = 0
+        self._period = 0
+        self.kin_status = KinematicsStatus()
+        self._counts_to_rad = 2.0 * math.pi / robot.encoder_counts_per_wheel_rev
+        self._position = np.zeros(self.n)  # measured wheel angles [rad]
+        self._velocity = np.zeros(self.n)  # measured wheel speeds [rad/s]
+        self._current = np.zeros(self.n)
+        self._target = np.zeros(self.n)  # wheel angle targets [rad]
+        self._increment = np.zeros(self.n)  # target increment per tick this period [rad]
+        self._duty = np.zeros(self.n)
+        self._sub_left = 0
+        self._sub_period = -1
+        self._last_state: DriveState | None = None
+        self._state_seq: int | None = None
+        self._have_state = False
+        self.stale_drive_ticks = 0  # ticks without a new drive state
+        self.drive_states = 0
+        self._max_duty = robot.amplifier.max_duty
+        self._commanded = Twist.zero()
+        self.trip_message = ""
+
+        # Mission step: runner, jog, commands.
+        self.jog = JogController(robot.limits)
+        self.mission = MissionRunner(self, planning_w)
+        self._commands: deque[tuple[Any, Callable[[dict[str, Any]], None]]] = deque()
+        self.command_flag = EventFlag()
+        self.teach_points: list[Pose2D] = []
+
+        # Report and events.
+        self.events: deque[dict[str, Any]] = deque(maxlen=EVENT_HISTORY)
+        self.last_report: dict[str, Any] = {}
+        self.scheduler: Scheduler | None = None
+        self._lock = threading.Lock()  # only guards the command queue handover
+        self._link_was_up: bool | None = None
+        self._link_stats_cache: dict[str, Any] = {}
+        self._now_s = 0.0  # the current tick's time, for callbacks that are not told it
+        if endpoint is not None:
+            endpoint.on_message = self._on_serial_message
+
+    # -- wiring ---------------------------------------------------------------------------------
+    def install(self, scheduler: Scheduler) -> None:
+        """Register every task on `scheduler` in the paper's priority order."""
+        r = self.robot.rates
+        self.scheduler = scheduler
+        scheduler.add_periodic(
+            "kinematics", r.kinematics_period_s, self.kinematics_task, priority=PRIO_KINEMATICS
+        )
+        scheduler.add_periodic("servo", r.servo_period_s, self.servo_task, priority=PRIO_SERVO)
+        self.command_flag = scheduler.add_event(
+            "commands", self.command_task, priority=PRIO_COMMANDS
+        )
+        scheduler.add_periodic(
+            "mission", r.mission_period_s, self.mission_task, priority=PRIO_MISSION
+        )
+        scheduler.add_periodic("report", r.report_period_s, self.report_task, priority=PRIO_REPORT)
+
+    # -- events -----------------------------------------------------------------------------------
+    def emit(self, event: str, t_s: float, **fields: Any) -> None:
+        """One event on `ipc1/events`: pause, resume, replan, estop, link down/up, task done..."""
+        record: dict[str, Any] = {"event": event, "t": t_s, **fields}
+        self.events.append(record)
+        self.publish_event(record)
+        if self.recorder is not None and self.recorder.active:
+            self.recorder.write("events", t_s, record)
+
+    # -- kinematics (paper h) -------------------------------------------------------------------
+    def kinematics_task(self, tick: Tick) -> None:
+        """Next period's body displacement from the active plan or the jog twist."""
+        plan_id = self.planning.plan_id
+        if plan_id != self._plan_id_seen:
+            plan = self.planning.plan
+            self.interpolator.start(plan if isinstance(plan, Plan) else None)
+            self._plan_id_seen = plan_id
+        self._period += 1
+        interp = self.interpolator
+        jog = self.planning.jog
+        jogging = False
+        if self.system.mode is Mode.ESTOP:
+            d = (0.0, 0.0, 0.0)
+        elif interp.plan is not None and not interp.done:
+            d = interp.next_displacement()
+        elif jog is not None:
+            t = self.period_s
+            d = (jog.vx_m_s * t, jog.vy_m_s * t, jog.omega_rad_s * t)
+            jogging = True
+        else:
+            d = (0.0, 0.0, 0.0)
+        self._sys.set_displacement(PeriodDisplacement(self._period, d[0], d[1], d[2]))
+        t = self.period_s
+        self._commanded = Twist(d[0] / t, d[1] / t, d[2] / t)
+        plan = interp.plan
+        self.kin_status = KinematicsStatus(
+            plan_id=plan_id,
+            k=interp.k,
+            n=0 if plan is None else plan.n_periods,
+            jogging=jogging,
+        )
+
+    # -- servo (paper i) ------------------------------------------------------------------------
+    def servo_task(self, tick: Tick) -> None:
+        """One tick of the servo: measure, odometer, subdivide, inverse kinematics, PID, out."""
+        dt = self.servo_dt_s
+        state = self.drive.latest_state()
+        if state is not None and state.seq != self._state_seq and len(state.counts) == self.n:
+            position = np.array(state.counts, dtype=float) * self._counts_to_rad
+            if self._have_state:
+                assert self._last_state is not None
+                increments = position - self._position
+                state_dt = state.t - self._last_state.t
+                if state_dt > 0:
+                    self._velocity = increments / state_dt
+                self.odometer.update(increments)
+            else:
+                # First contact: targets start where the wheels are, no lurch.
+                self._target = position.copy()
+                for i, c in enumerate(self.controllers):
+                    c.reset(float(position[i]))
+                self._have_state = True
+            self._position = position
+            self._current = np.array(state.currents_a, dtype=float)
+            self._state_seq = state.seq
+            self._last_state = state
+            self.drive_states += 1
+            self.stale_drive_ticks = 0
+        else:
+            self.stale_drive_ticks += 1
+
+        disp = self.system.displacement
+        if disp.period != self._sub_period:
+            self._sub_period = disp.period
+            self._increment = (
+                self.kinematics.inverse_displacement(disp.dx_m, disp.dy_m, disp.dtheta_rad)
+                / self.subdivisions
+            )
+            self._sub_left = self.subdivisions
+        estop = self.system.mode is Mode.ESTOP
+        if estop or not self._have_state:
+            self._target = self._position.copy()
+            self._duty = np.zeros(self.n)
+            self._sub_left = 0
+        else:
+            if self._sub_left > 0:
+                self._target = self._target + self._increment
+                self._sub_left -= 1
+                ff = self._increment / dt
+            else:
+                ff = np.zeros(self.n)
+            duty = np.empty(self.n)
+            for i, c in enumerate(self.controllers):
+                duty[i] = c.update(
+                    float(self._target[i]), float(self._position[i]), float(ff[i]), dt
+                )
+            np.clip(duty, -self._max_duty, self._max_duty, out=duty)
+            self._duty = duty
+        self.drive.send_duties(self._duty.tolist(), tick.t)
+
+        error = self._target - self._position
+        if self._have_state and not estop:
+            trip = self.overload.update(dt, error, self._current, self._velocity)
+            if trip is not None:
+                self.trigger_estop(tick.t, trip.message, wheel=trip.wheel, reason=trip.reason)
+        self._sys.set_pose(self.odometer.pose)
+        self._sys.set_velocity(self.kinematics.forward(self._velocity))
+        self._sys.set_wheels(
+            WheelState(
+                tick.t,
+                frozen_array(self._target),
+                frozen_array(self._position),
+                frozen_array(self._velocity),
+                frozen_array(self._duty),
+                frozen_array(self._current),
+                frozen_array(error),
+            )
+        )
+
+    # -- e-stop and reset -----------------------------------------------------------------------
+    def trigger_estop(self, t_s: float, message: str, *, wheel: str = "", reason: str = "") -> None:
+        """Duties to zero at once, mission aborted, event; latched until `reset`."""
+        if self.system.mode is Mode.ESTOP:
+            return
+        self._sys.set_mode(Mode.ESTOP, message)
+        self.trip_message = message
+        self._duty = np.zeros(self.n)
+        self.drive.send_duties(self._duty.tolist(), t_s)
+        self.jog.halt()
+        self.mission.abort(t_s, f"emergency stop: {message}", quiet=True)
+        self.emit("estop", t_s, wheel=wheel, reason=reason or "operator", message=message)
+
+    def reset(self, t_s: float) -> None:
+        """Leave the e-stop: clear the latch, targets where the wheels are, controllers fresh."""
+        self.overload.reset()
+        self._target = self._position.copy()
+        for i, c in enumerate(self.controllers):
+            c.reset(float(self._position[i]))
+        self._sub_left = 0
+        self.trip_message = ""
+        self._sys.set_mode(Mode.IDLE, "reset")
+        self.emit("reset", t_s)
+
+    def set_mode(self, mode: Mode, reason: str = "") -> None:
+        """Mode changes asked by the mission step; the e-stop latch wins over everything."""
+        if self.system.mode is Mode.ESTOP and mode is not Mode.ESTOP:
+            return
+        if self.system.mode is not mode or self.system.mode_reason != reason:
+            self._sys.set_mode(mode, reason)
+
+    def set_pose(self, pose: Pose2D) -> None:
+        """Set the odometer ('set pose' of the menu); wheel targets are unaffected."""
+        self.odometer.set_pose(pose)
+        self._sys.set_pose(pose)
+
+    @property
+    def moving(self) -> bool:
+        """Anything commanded or still rolling (planned motion, jog ramp)."""
+        c = self._commanded
+        return (
+            bool(c.vx_m_s or c.vy_m_s or c.omega_rad_s or not self.jog.at_rest)
+            or self.mission.running
+        )
+
+    @property
+    def commanded(self) -> Twist:
+        """Body twist commanded this period (kinematics output / period)."""
+        return self._commanded
+
+    # -- sensor receive (paper f) ---------------------------------------------------------------
+    def _on_serial_message(self, message: Any) -> None:
+        """A validated frame from the serial endpoint (its rx task, this thread): scans stored."""
+        if isinstance(message, SonarScan):
+            t_s = self.endpoint.clock.now() if self.endpoint is not None else self._now_s
+            self.store_scan(message.scan_id, message.ranges_mm, message.valid_mask, t_s)
+
+    def store_scan(
+        self, scan_id: int, ranges_mm: Sequence[int], valid_mask: int, t_s: float
+    ) -> None:
+        """Validate one scan and store its usable readings (range inside the sonar's band)."""
+        sonar = self.robot.sonar
+        lo, hi = sonar.min_range_m, sonar.max_range_m
+        for i, mm in enumerate(ranges_mm[: len(sonar.transducer)]):
+            valid = bool(valid_mask >> i & 1)
+            r = mm / 1000.0
+            if valid and lo - 1e-3 <= r <= hi + 1e-3:
+                self._sensor_w.store(
+                    i, SonarReading(range_m=r, valid=True, t_s=t_s, scan_id=scan_id)
+                )
+            elif valid:
+                self._sensor_w.invalidate(i)  # claimed valid but impossible: drop it
+            else:
+                # No echo within range is a statement too: nothing there up to max range.
+                self._sensor_w.store(
+                    i, SonarReading(range_m=math.inf, valid=False, t_s=t_s, scan_id=scan_id)
+                )
+
+    def store_reading(self, index: int, range_m: float | None, t_s: float) -> None:
+        """Store one reading directly (in-process runs that bypass IPC-2 and the line)."""
+        if range_m is None:
+            self._sensor_w.store(index, SonarReading(range_m=math.inf, valid=False, t_s=t_s))
+        else:
+            self._sensor_w.store(index, SonarReading(range_m=range_m, valid=True, t_s=t_s))
+
+    def invalidate_sensor(self, index: int) -> None:
+        """A transducer switched off: its last reading must not be used any more."""
+        self._sensor_w.invalidate(index)
+
+    def set_link(self, up: bool, t_s: float, stats: dict[str, Any] | None = None) -> None:
+        """Link state into the sensor base; up/down edges become events."""
+        last = self.sensor.link.last_frame_t_s
+        self._sensor_w.set_link(
+            LinkState(up=up, last_frame_t_s=t_s if up else last, stats=dict(stats or {}))
+        )
+        if self._link_was_up is not None and up != self._link_was_up:
+            self.emit("link_up" if up else "link_down", t_s)
+        self._link_was_up = up
+
+    def _poll_link(self, t_s: float) -> None:
+        ep = self.endpoint
+        if ep is None:
+            return
+        up = ep.state != "down"  # "degraded" still delivers valid scans
+        self.set_link(up, t_s, self._link_stats_cache)
+
+    def _refresh_link_stats(self) -> None:
+        """Counters of the line for the report (a full snapshot: every 200 ms only)."""
+        ep = self.endpoint
+        if ep is None:
+            return
+        stats = ep.stats.to_dict()
+        self._link_stats_cache = {k: v for k, v in stats.items() if _is_number(v)}
+
+    # -- commands -------------------------------------------------------------------------------
+    def submit(self, command: Any, reply: Callable[[dict[str, Any]], None]) -> None:
+        """Queue a validated command (any thread); applied at the next tick, then `reply` called."""
+        with self._lock:
+            self._commands.append((command, reply))
+        self.command_flag.set()
+
+    def command_task(self, tick: Tick) -> None:
+        """Apply queued commands on the scheduler thread; every one gets exactly one reply."""
+        from ipc1_control.commands import apply_command
+
+        while True:
+            with self._lock:
+                if not self._commands:
+                    return
+                command, reply = self._commands.popleft()
+            result = apply_command(self, command, tick.t)
+            with contextlib.suppress(Exception):  # a vanished querier must not stop the executive
+                reply(result)
+
+    # -- mission step (paper b, d, e) -----------------------------------------------------------
+    def mission_task(self, tick: Tick) -> None:
+        """Jog ramp, the mission runner, the mode; never blocks."""
+        self._now_s = tick.t
+        self._poll_link(tick.t)
+        self.mission.step(tick.t)
+
+    # -- report (paper g) -----------------------------------------------------------------------
+    def report_task(self, tick: Tick) -> None:
+        """Build the status snapshot (JSON-ready) and hand it to the publisher and recorder."""
+        self._refresh_link_stats()
+        report = self.snapshot(tick.t)
+        self.last_report = report
+        self.publish_status(report)
+        if self.recorder is not None and self.recorder.active:
+            self.recorder.write("report", tick.t, report)
+
+    def snapshot(self, t_s: float) -> dict[str, Any]:
+        """The report: mode, task, pose, velocities, wheels, sonar, link, executive timing."""
+        sysb = self.system
+        pose = sysb.pose
+        vel = sysb.velocity
+        cmd = self._commanded
+        wheels = sysb.wheels
+        now_readings = self.sensor.readings
+        max_age = self.robot.serial.max_age_s
+        sonar = []
+        for r in now_readings:
+            fresh = r.age_s(t_s) <= max_age
+            sonar.append(
+                {
+                    "range_m": r.range_m if math.isfinite(r.range_m) else None,
+                    "valid": bool(r.valid and fresh),
+                    "age_s": r.age_s(t_s) if math.isfinite(r.t_s) else None,
+                }
+            )
+        link = self.sensor.link
+        sched = self.scheduler
+        executive: dict[str, Any] = {}
+        if sched is not None:
+            executive = dict(sched.stats.summary())
+            executive["tasks"] = sched.task_stats()
+        executive["stale_drive_ticks"] = self.stale_drive_ticks
+        prog = self.planning.progress
+        return {
+            "t": t_s,
+            "mode": sysb.mode.value,
+            "mode_reason": sysb.mode_reason,
+            "mission": self.mission.status(),
+            "task": {
+                "index": prog.task_index,
+                "label": prog.label,
+                "periods_done": prog.periods_done,
+                "periods_total": prog.periods_total,
+                "progress": prog.fraction,
+            },
+            "pose": {"x": pose.x_m, "y": pose.y_m, "heading": pose.heading_rad},
+            "velocity_cmd": {"vx": cmd.vx_m_s, "vy": cmd.vy_m_s, "omega": cmd.omega_rad_s},
+            "velocity_meas": {"vx": vel.vx_m_s, "vy": vel.vy_m_s, "omega": vel.omega_rad_s},
+            "wheels": {
+                "names": list(self.wheel_names),
+                "target_rad": wheels.target_rad.tolist(),
+                "position_rad": wheels.position_rad.tolist(),
+                "velocity_rad_s": wheels.velocity_rad_s.tolist(),
+                "duty": wheels.duty.tolist(),
+                "current_a": wheels.current_a.tolist(),
+                "following_error_rad": wheels.following_error_rad.tolist(),
+            },
+            "sonar": sonar,
+            "link": {
+                "up": link.up,
+                "state": "none" if self.endpoint is None else self.endpoint.state,
+                "age_s": (t_s - link.last_frame_t_s)
+                if math.isfinite(link.last_frame_t_s)
+                else None,
+                "stats": dict(link.stats),
+            },
+            "jog": {
+                "speed_m_s": self.jog.speed_m_s,
+                "command": self.jog.active_command.name.lower(),
+            },
+            "odometer": {
+                "distance_m": self.odometer.distance_m,
+                "rotation_rad": self.odometer.rotation_rad,
+            },
+            "overload": {
+                "tripped": self.overload.tripped is not None,
+                "message": self.trip_message,
+            },
+            "teach_points": len(self.teach_points),
+            "recording": bool(self.recorder is not None and self.recorder.active),
+            "executive": executive,
+        }
+
+
+def _is_number(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
