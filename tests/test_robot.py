@@ -192,3 +192,16 @@ def test_the_description_is_frozen(robot):
 def test_shipped_robot_file_is_plain_toml():
     data = read_toml(DEFAULT)
     assert data["name"] == "omni3-paper"
+
+
+def test_robot_command_validates_the_servo_model_params_too(capsys):
+    from omnilab.cli import main
+
+    assert main(["robot"]) == 0
+    assert "valid" in capsys.readouterr().out
+    assert main(["robot", "--set", "servo.params.kp=-1"]) == 2
+    err = capsys.readouterr().err
+    assert "servo.params.kp" in err
+    assert main(["robot", "--set", 'servo.controller="nonesuch"']) == 2
+    err = capsys.readouterr().err
+    assert "servo.controller" in err and "pid" in err

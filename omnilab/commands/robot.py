@@ -14,6 +14,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     robot = load_robot(args.robot, args.overrides)
+    # The servo model's params belong to its plugin: building the controllers validates them.
+    from ipc1_control.servo import make_controllers
+
+    make_controllers(robot)
     print(f"{robot.name} ({robot.source}): valid")
     print(f"  body: {robot.body.mass_kg} kg, radius {robot.body.radius_m} m")
     for w in robot.wheels.wheel:
