@@ -113,6 +113,9 @@ class Transmitter:
         self.chunks_sent = 0
         self.queue_drops = 0  # frames dropped because the TX queue was full
         self.queue_drop_bytes = 0
+        # Called with each frame whose last byte just went on the wire (benchmarks, tracing).
+        self.on_frame_done: Callable[[bytes], None] | None = None
+        self._done: list[bytes] = []
 
     # -- configuration ------------------------------------------------------------------------
     def set_profile(self, profile: FaultProfile, now: float) -> None:
@@ -177,6 +180,11 @@ class Transmitter:
             data = self._take(n)
             for i in range(0, len(data), self.chunk_bytes):
                 self._emit(data[i : i + self.chunk_bytes], now)
+            if self._done:
+                done, self._done = self._done, []
+                if self.on_frame_done is not None:
+                    for frame in done:
+                        self.on_frame_done(frame)
         if not self._queued:
             self._budget = 0.0
         self._release(now)
@@ -191,7 +199,9 @@ class Transmitter:
             parts.append(head[self._head_offset : self._head_offset + k])
             n -= k
             if k == avail:
-                self._frames.popleft()
+                finished = self._frames.popleft()
+                if self.on_frame_done is not None:
+                    self._done.append(finished)
                 self._head_offset = 0
             else:
                 self._head_offset += k
