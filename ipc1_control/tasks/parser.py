@@ -205,7 +205,9 @@ class MissionParser:
             moved = column
             while column > 1 and _is_word(line[column - 2]) and _is_word(line[column - 1 : column]):
                 column -= 1
-            if column != moved:
+            # The parser state after the words before the error knows everything that may come
+            # next, the end of the statement included (the lexer's view of it does not).
+            if column != moved or line[: column - 1].strip():
                 expected = self._accepts(line[: column - 1]) or expected
         if at_end:
             # Point at the last word written: the one the missing word should follow.
