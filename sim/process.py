@@ -208,6 +208,13 @@ def run_world(
     core = WorldCore(robot, world)
     keys = Keys.of(robot.network)
     say(try_realtime())
+    sched = Scheduler(clock or WallClock(spin_s=0.0002), robot.rates.physics_period_s)
+
+    def stop(_sig: int, _frame: FrameType | None) -> None:
+        sched.stop()
+
+    # Installed before Zenoh opens, so a SIGTERM at any moment still closes the session cleanly.
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     session = open_session(robot.network, "world")
     declared: list[Any] = []
     try:
@@ -242,8 +249,6 @@ def run_world(
         token = session.liveliness().declare_token(keys.alive("world"))
         declared.append(token)
 
-        sched = Scheduler(clock or WallClock(spin_s=0.0002), robot.rates.physics_period_s)
-
         def physics(_tick: Tick) -> None:
             state_pub.put(core.tick())
 
@@ -261,20 +266,12 @@ def run_world(
         sched.add_periodic("truth", robot.rates.truth_period_s, truth, priority=1)
         sched.add_periodic("status", 10.0, status, priority=9, offset_ticks=1)
 
-        def stop(_sig: int, _frame: FrameType | None) -> None:
-            sched.stop()
-
-        old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
         say(
             f"world '{world.name}' robot '{robot.name}' id {robot.network.robot_id} "
             f"on {robot.network.world}, {1 / robot.rates.physics_period_s:.0f} Hz, "
             f"{core.plant.substeps} substeps"
         )
-        try:
-            sched.run(duration_s=duration_s)
-        finally:
-            for s, handler in old.items():
-                signal.signal(s, handler)
+        sched.run(duration_s=duration_s)
         stats: dict[str, Any] = {
             "world_time_s": core.plant.t,
             **sched.stats.summary(),
@@ -287,3 +284,5 @@ def run_world(
             with contextlib.suppress(Exception):  # closing anyway
                 d.undeclare()
         session.close()
+        for sig, handler in old.items():
+            signal.signal(sig, handler)

@@ -205,13 +205,25 @@ class World:
 
 
 def world_path(name_or_path: str | Path | None) -> Path:
-    """A world file by path, or a shipped world by name (`empty`, the default)."""
+    """A world file by path, or by name: shipped (`empty`, the default), else ./examples/worlds."""
     if name_or_path is None:
         name_or_path = DEFAULT_WORLD
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists() or "/" in str(name_or_path):
         return path
-    return Path(str(resources.files("omnilab") / "worlds" / f"{name_or_path}.toml"))
+    shipped = Path(str(resources.files("omnilab") / "worlds" / f"{name_or_path}.toml"))
+    example = Path("examples") / "worlds" / f"{name_or_path}.toml"
+    return example if not shipped.exists() and example.exists() else shipped
+
+
+def list_worlds(examples: Path | None = None) -> list[tuple[str, Path]]:
+    """Shipped worlds, then those in `examples` (default: ./examples/worlds if it exists)."""
+    shipped = Path(str(resources.files("omnilab") / "worlds"))
+    found = [(p.stem, p) for p in sorted(shipped.glob("*.toml"))]
+    folder = examples if examples is not None else Path("examples") / "worlds"
+    if folder.is_dir():
+        found += [(p.stem, p) for p in sorted(folder.glob("*.toml"))]
+    return found
 
 
 def load_world(name_or_path: str | Path | None = None) -> World:

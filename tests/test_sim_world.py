@@ -227,3 +227,15 @@ def test_omnilab_sim_check_validates_a_world() -> None:
     )
     assert bad.returncode == 2
     assert "/nonexistent.toml: file not found" in bad.stderr
+
+
+def test_worlds_by_name_shipped_first_then_examples(monkeypatch: pytest.MonkeyPatch) -> None:
+    from sim.worldfile import list_worlds
+
+    monkeypatch.chdir(EXAMPLES.parent.parent)
+    assert load_world("lab").name == "lab"  # examples/worlds/lab.toml
+    assert world_path("empty").parent.name == "worlds" and "omnilab" in str(world_path("empty"))
+    names = [name for name, _ in list_worlds()]
+    assert names[0] == "empty" and {"lab", "corridor", "obstacle_pause"} <= set(names)
+    with pytest.raises(ConfigError, match=r"nope\.toml: file not found"):
+        load_world("nope")

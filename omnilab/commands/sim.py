@@ -17,13 +17,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--check", action="store_true", help="validate the world and robot, print a summary, exit"
     )
     parser.add_argument(
+        "--list", action="store_true", help="list the shipped worlds and those in examples/worlds"
+    )
+    parser.add_argument(
         "--duration", metavar="S", type=float, default=None, help="stop after S seconds"
     )
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.worldfile import load_world
+    from sim.worldfile import list_worlds, load_world
 
+    if args.list:
+        for name, path in list_worlds():
+            print(f"{name:20s} {path}")
+        return 0
     robot = load_robot(args.robot, args.overrides)
     world = load_world(args.world)
     if args.check:
