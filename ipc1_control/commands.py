@@ -1,0 +1,388 @@
+"""The `ipc1/cmd` command set: validated requests, applied on the scheduler thread.
+
+Request: a JSON object ``{"cmd": NAME, ...args}``; reply: ``{"ok": true, "cmd": NAME, ...}`` or
+``{"ok": false, "cmd": NAME, "reason": "..."}``.
+
+    jog     {"dir": "forward"|"back"|"left"|"right"|"forward_left"|...|"ccw"|"cw"|"stop"}
+    stop    {}                        jog ramps to rest; a running mission is aborted (braking)
+    speed   {"v": m/s}                jog speed, 0 < v <= limits.max_speed_m_s
+    pose    {"x": m, "y": m, "heading": rad}      set the odometer (not while moving)
+    teach   {"action": "point"|"list"|"clear"|"save"|"load", "path": FILE (save/load)}
+    start   {"file": PATH} or {"text": "task text"}   (only when idle)
+    pause, resume, abort, estop, reset, status   {}
+    record  {"action": "start", "path": FILE} or {"action": "stop"}
+
+Two stages, so that nothing is ever half-applied and the 1 ms tick stays cheap:
+1. `parse_command` (any thread, e.g. the Zenoh callback): the request's shape, types and ranges,
+   and the heavy parts (reading and parsing a task file) are checked here; a bad request is
+   refused at once with a reason naming the command and the field.
+2. `apply_command` (the scheduler thread, at the next tick): the mode checks (e-stop latched, a
+   mission running, moving) and then the change, all or nothing. It never raises: a refusal or
+   an unexpected error becomes ``{"ok": false, "reason": ...}``.
+The queryable keeps the Query object and replies from the scheduler thread after stage 2 (the
+host drops the query right after), so the operator learns whether the command really applied.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from ipc1_control.bases import Mode
+from ipc1_control.jog import JogCommand
+from omnilab.errors import OmnilabError
+from omnilab.geometry import Pose2D, wrap_angle
+from omnilab.robot import Robot
+
+if TYPE_CHECKING:
+    from ipc1_control.executive import Controller
+    from ipc1_control.tasks.mission import Mission
+
+MAX_POSE_M = 1e4  # a pose farther than this is a typo, not a room
+MAX_TEXT_CHARS = 1_000_000
+
+# name -> (required fields, optional fields)
+SCHEMA: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "jog": (("dir",), ()),
+    "stop": ((), ()),
+    "speed": (("v",), ()),
+    "pose": (("x", "y", "heading"), ()),
+    "teach": (("action",), ("path",)),
+    "start": ((), ("file", "text")),
+    "pause": ((), ()),
+    "resume": ((), ()),
+    "abort": ((), ()),
+    "estop": ((), ()),
+    "reset": ((), ()),
+    "record": (("action",), ("path",)),
+    "status": ((), ()),
+}
+COMMANDS = tuple(SCHEMA)
+
+
+class CommandError(Exception):
+    """A request refused before anything was queued; `reason` is for the operator."""
+
+    def __init__(self, reason: str, name: str = ""):
+        self.reason = reason
+        self.name = name
+        super().__init__(reason)
+
+
+@dataclass(frozen=True)
+class Command:
+    """A request whose shape, types and ranges are valid."""
+
+    name: str
+    args: Mapping[str, Any] = field(default_factory=dict)
+    mission: Mission | None = None  # `start`: parsed already
+
+
+def refusal(name: str, reason: str) -> dict[str, Any]:
+    return {"ok": False, "cmd": name, "reason": reason}
+
+
+def _number(name: str, args: Mapping[str, Any], key: str) -> float:
+    v = args[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise CommandError(f"'{name}': '{key}' must be a number, got {v!r}", name)
+    if not math.isfinite(v):
+        raise CommandError(f"'{name}': '{key}' must be finite, got {v!r}", name)
+    return float(v)
+
+
+def _text(name: str, args: Mapping[str, Any], key: str) -> str:
+    v = args[key]
+    if not isinstance(v, str):
+        raise CommandError(f"'{name}': '{key}' must be a string, got {v!r}", name)
+    return v
+
+
+def parse_command(request: bytes | str | Mapping[str, Any], robot: Robot) -> Command:
+    """Validate one request (shape, types, ranges; parse a task file); raise CommandError."""
+    if isinstance(request, (bytes, str)):
+        try:
+            obj = json.loads(request)
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise CommandError(f"request is not JSON: {exc}") from None
+    else:
+        obj = request
+    if not isinstance(obj, Mapping):
+        raise CommandError(f'request must be a JSON object like {{"cmd": "status"}}, got {obj!r}')
+    name = obj.get("cmd")
+    if not isinstance(name, str):
+        raise CommandError('request needs a \'cmd\' string, e.g. {"cmd": "status"}')
+    if name not in SCHEMA:
+        raise CommandError(f"unknown command {name!r}; known commands: {', '.join(COMMANDS)}", name)
+    required, optional = SCHEMA[name]
+    args = {k: v for k, v in obj.items() if k != "cmd"}
+    for key in args:
+        if key not in required and key not in optional:
+            allowed = ", ".join(required + optional) or "no fields"
+            raise CommandError(f"'{name}': unexpected field '{key}' (takes {allowed})", name)
+    for key in required:
+        if key not in args:
+            raise CommandError(f"'{name}': missing field '{key}'", name)
+
+    if name == "jog":
+        direction = _text(name, args, "dir")
+        try:
+            JogCommand.parse(direction)
+        except OmnilabError as exc:
+            raise CommandError(f"'jog': {exc}", name) from None
+    elif name == "speed":
+        v = _number(name, args, "v")
+        limit = robot.limits.max_speed_m_s
+        if not 0.0 < v <= limit:
+            raise CommandError(
+                f"'speed': v = {v} m/s is out of range (0, {limit}] (limits.max_speed_m_s)", name
+            )
+    elif name == "pose":
+        for key in ("x", "y"):
+            if abs(_number(name, args, key)) > MAX_POSE_M:
+                raise CommandError(f"'pose': '{key}' beyond {MAX_POSE_M:g} m", name)
+        _number(name, args, "heading")
+    elif name == "teach":
+        action = _text(name, args, "action")
+        if action not in ("point", "list", "clear", "save", "load"):
+            raise CommandError(
+                f"'teach': unknown action {action!r}; expected point, list, clear, save or load",
+                name,
+            )
+        if action in ("save", "load"):
+            if "path" not in args:
+                raise CommandError(f"'teach {action}': missing field 'path'", name)
+            if not _text(name, args, "path"):
+                raise CommandError(f"'teach {action}': 'path' is empty", name)
+        elif "path" in args:
+            raise CommandError(f"'teach {action}': takes no 'path'", name)
+    elif name == "record":
+        action = _text(name, args, "action")
+        if action == "start":
+            if "path" not in args or not _text(name, args, "path"):
+                raise CommandError("'record start': needs a non-empty 'path'", name)
+        elif action == "stop":
+            if "path" in args:
+                raise CommandError("'record stop': takes no 'path'", name)
+        else:
+            raise CommandError(f"'record': unknown action {action!r}; expected start or stop", name)
+    elif name == "start":
+        return Command(name, args, _parse_mission(args, robot))
+    return Command(name, args)
+
+
+def _parse_mission(args: Mapping[str, Any], robot: Robot) -> Mission:
+    from ipc1_control.tasks import load_mission, parse_mission
+
+    if ("file" in args) == ("text" in args):
+        raise CommandError("'start': give exactly one of 'file' or 'text'", "start")
+    try:
+        if "file" in args:
+            path = _text("start", args, "file")
+            if not path:
+                raise CommandError("'start': 'file' is empty", "start")
+            mission = load_mission(Path(path), robot)
+        else:
+            text = _text("start", args, "text")
+            if len(text) > MAX_TEXT_CHARS:
+                raise CommandError(
+                    f"'start': text longer than {MAX_TEXT_CHARS} characters", "start"
+                )
+            mission = parse_mission(text, "<command>", robot)
+    except OmnilabError as exc:
+        raise CommandError(f"'start': {exc.format_message()}", "start") from None
+    if not mission.tasks:
+        raise CommandError("'start': the mission has no tasks", "start")
+    return mission
+
+
+# -- stage 2: on the scheduler thread -------------------------------------------------------
+
+
+def apply_command(c: Controller, command: Command, t_s: float) -> dict[str, Any]:
+    """Mode checks, then the change; never raises."""
+    name = command.name
+    try:
+        reply = _APPLY[name](c, command, t_s)
+    except CommandError as exc:
+        return refusal(name, exc.reason)
+    except OmnilabError as exc:
+        return refusal(name, exc.format_message())
+    except Exception as exc:  # a bug must not take the executive down; say what happened
+        return refusal(name, f"internal error: {type(exc).__name__}: {exc}")
+    out: dict[str, Any] = {"ok": True, "cmd": name}
+    out.update(reply)
+    return out
+
+
+def _not_estop(c: Controller, what: str) -> None:
+    if c.system.mode is Mode.ESTOP:
+        raise CommandError(
+            f"'{what}': e-stop is latched ({c.system.mode_reason}); send 'reset' first"
+        )
+
+
+def _no_mission(c: Controller, what: str) -> None:
+    if c.mission.running:
+        raise CommandError(
+            f"'{what}': a mission is running ({c.mission.phase.value}); pause or abort it first"
+        )
+
+
+def _jog(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+    _not_estop(c, "jog")
+    _no_mission(c, "jog")
+    direction = JogCommand.parse(cmd.args["dir"])
+    c.jog.command(direction)
+    return {"dir": direction.name.lower(), "speed_m_s": c.jog.speed_m_s}
+
+
+def _stop(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+    c.jog.stop()
+    aborted = c.mission.running
+    if aborted:
+        c.mission.abort(t_s, "stopped by the operator")
+    return {"aborted_mission": aborted}
+
+
+def _speed(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+    c.jog.set_speed(float(cmd.args["v"]))  # UsageError -> refusal, speed unchanged
+    return {"speed_m_s": c.jog.speed_m_s}
+
+
+def _pose(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+    if c.mission.running:
+        raise CommandError("'pose': a mission is running; the odometer is set only at rest")
+    if not c.jog.at_rest or c.moving:
+        raise CommandError("'pose': the robot is moving; the odometer is set only at rest")
+    a = cmd.args
+    pose = Pose2D(float(a["x"]), float(a["y"]), wrap_angle(float(a["heading"])))
+    c.set_pose(pose)
+    c.emit("pose_set", t_s, x=pose.x_m, y=pose.y_m, heading=pose.heading_rad)
+    return {"pose": {"x": pose.x_m, "y": pose.y_m, "heading": pose.heading_rad}}
+
+
+def _points(points: list[Pose2D]) -> list[dict[str, float]]:
+    return [{"x": p.x_m, "y": p.y_m, "heading": p.heading_rad} for p in points]
+
+
+def _teach(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+    from ipc1_control.tasks.teach import load_teach_points, save_teach_points
+
+    action = cmd.args["action"]
+    if action == "point":  # at any moment, also while moving (paper c)
+        pose = c.system.pose
+        c.teach_points.append(pose)
+        c.emit(
+            "teach_point",
+            t_s,
+            index=len(c.teach_points) - 1,
+            x=pose.x_m,
+            y=pose.y_m,
+            heading=pose.heading_rad,
+        )
+        return {"index": len(c.teach_points) - 1, "point": _points([pose])[0]}
+    if action == "list":
+        return {"points": _points(c.teach_points)}
+    if action == "clear":
+        n = len(c.teach_points)
+        c.teach_points.clear()
+        return {"cleared": n}
+    if action == "save":
+        if not c.teach_points:
+            raise CommandError("'teach save': no teach points to save")
+        path = save_teach_points(cmd.args["path"], c.teach_points)
+        return {"path": str(path), "count": len(c.teach_points)}
+    points = load_teach_points(cmd.args["path"])  # raises UsageError naming the file
+    c.teach_points[:] = points
+    return {"points": _points(points)}
+
+
+def _start(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+    _not_estop(c, "start")
+    _no_mission(c, "start")
+    if not c.jog.at_rest:
+        raise CommandError("'start': the robot is jogging; stop it first")
+    assert cmd.mission is not None
+    c.jog.halt()
+    c.mission.start(cmd.mission, t_s)
+    return {"source": cmd.mission.source, "tasks": c.mission.status()["task_count"]}
+
+
+def _pause(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+    if not c.mission.running:
+        raise CommandError("'pause': no mission is running")
+    if c.mission.paused and c.mission.cause is not None and c.mission.cause.value == "operator":
+        raise CommandError("'pause': the mission is paused already")
+    c.mission.pause(t_s)
+    return {}
+
+
+def _resume(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+    if not c.mission.running:
+        raise CommandError("'resume': no mission is running")
+    if not c.mission.paused:
+        raise CommandError("'resume': the mission is not paused")
+    c.mission.resume(t_s)
+    return {}
+
+
+def _abort(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+    if not c.mission.running:
+        raise CommandError("'abort': no mission is running")
+    c.mission.abort(t_s, "aborted by the operator")
+    return {}
+
+
+def _estop(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+    c.trigger_estop(t_s, "operator emergency stop", reason="operator")
+    return {}
+
+
+def _reset(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+    if c.system.mode is not Mode.ESTOP:
+        raise CommandError("'reset': not in e-stop; nothing to reset")
+    c.reset(t_s)
+    return {}
+
+
+def _record(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+    rec = c.recorder
+    if rec is None:
+        raise CommandError("'record': recording is not available in this process")
+    if cmd.args["action"] == "start":
+        if rec.active:
+            raise CommandError("'record start': a recording is running already; stop it first")
+        rec.start(cmd.args["path"])
+        c.emit("record_start", t_s, path=cmd.args["path"])
+        return {"path": cmd.args["path"]}
+    if not rec.active:
+        raise CommandError("'record stop': no recording is running")
+    rec.stop()
+    c.emit("record_stop", t_s)
+    return {}
+
+
+def _status(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+    return {"status": c.last_report}
+
+
+_APPLY = {
+    "jog": _jog,
+    "stop": _stop,
+    "speed": _speed,
+    "pose": _pose,
+    "teach": _teach,
+    "start": _start,
+    "pause": _pause,
+    "resume": _resume,
+    "abort": _abort,
+    "estop": _estop,
+    "reset": _reset,
+    "record": _record,
+    "status": _status,
+}
