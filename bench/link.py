@@ -136,10 +136,13 @@ def bench_throughput(duration_s: float, log_dir: Path, baud: int) -> dict[str, A
             ep = host.endpoint
             if not wait_for(lambda: ep.stats.bytes_rx > 5000, 20):
                 raise RuntimeError("the sender never filled the line")
-            b0, f0, t0 = ep.stats.bytes_rx, frames[0], time.monotonic()
+            s0 = ep.stats
+            b0, f0, t0 = s0.bytes_rx, frames[0], time.monotonic()
             time.sleep(duration_s)
             b1, f1, t1 = ep.stats.bytes_rx, frames[0], time.monotonic()
-            errors = ep.stats.crc_errors + ep.stats.framing_errors
+            s1 = ep.stats
+            # errors within the window only (joining a running line starts mid-frame)
+            errors = s1.resyncs - s0.resyncs
     line_rate = baud / 10
     rate = (b1 - b0) / (t1 - t0)
     return {

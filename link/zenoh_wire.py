@@ -43,9 +43,12 @@ class ZenohWire:
         )
         self.peer_alive: bool | None = None
         self._irq: Receiver | None = None
-        # express: no batching, a chunk leaves at once (a UART does not wait); congestion drops
-        # rather than blocking the scheduler thread.
-        self._pub = session.declare_publisher(tx_key, express=True)
+        # express: no batching, a chunk leaves at once (a UART does not wait). BLOCK: a UART
+        # never loses bytes between its shift register and the cable; Zenoh's DROP did, on a busy
+        # machine. A dead or hung peer cannot block for long: its transport closes (lease 1 s).
+        self._pub = session.declare_publisher(
+            tx_key, express=True, congestion_control=zenoh.CongestionControl.BLOCK
+        )
         self._sub = session.declare_subscriber(rx_key, self._on_sample)
         self._token = (
             session.liveliness().declare_token(keys.alive(role)) if declare_alive else None
