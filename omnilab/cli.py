@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "check": ("check", "parse and validate task files, print each task's plan summary"),
     "plan": ("plan", "plot a task file's planned path and velocity profiles to a PNG"),
     "sim": ("sim", "run the world process: the robot's hardware and its room, on Zenoh"),
+    "ipc2": ("ipc2", "run the sonar host (IPC-2): sonars fired, filtered, sent to IPC-1"),
 }
 
 
@@ -43,23 +44,37 @@ def add_robot_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _selected(argv: Sequence[str]) -> str | None:
+    """The sub-command named on the command line, if any (the first word that is one)."""
+    for word in argv:
+        if word in COMMANDS:
+            return word
+        if not word.startswith("-"):
+            return None
+    return None
+
+
+def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
+    """The parser; only the selected command's module is imported (and so only its deps)."""
     parser = argparse.ArgumentParser(
         prog="omnilab",
         description="Open experimental platform for a 3-DOF omnidirectional mobile robot.",
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    selected = _selected(argv)
     for name, (module_name, help_text) in COMMANDS.items():
         sub = subparsers.add_parser(name, help=help_text, description=help_text)
-        module = importlib.import_module(f"omnilab.commands.{module_name}")
-        module.configure(sub)
-        sub.set_defaults(_module=module)
+        if name == selected:
+            module = importlib.import_module(f"omnilab.commands.{module_name}")
+            module.configure(sub)
+            sub.set_defaults(_module=module)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(words)
+    args = parser.parse_args(words)
     try:
         code: int = args._module.run(args)
     except OmnilabError as exc:
