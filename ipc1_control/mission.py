@@ -338,8 +338,12 @@ class MissionRunner:
     def _step_paused(self, t_s: float) -> None:
         if self.cause in (PauseCause.OPERATOR, PauseCause.TASK):
             return
-        direction = self._interrupted.direction_rad if self._interrupted is not None else None
-        reason = self._blocked_in(t_s, direction, speed_m_s=0.0)
+        it = self._interrupted
+        direction = it.direction_rad if it is not None else None
+        # Clear means: room to get back to the plan's cruise speed and still stop in time, so a
+        # resumed motion does not stop again at once.
+        speed = it.plan.peak_speed_m_s if it is not None else 0.0
+        reason = self._blocked_in(t_s, direction, speed_m_s=speed)
         if reason is not None:
             if reason is not self.cause:
                 self.cause = reason
