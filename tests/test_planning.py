@@ -10,7 +10,7 @@ import itertools
 import math
 
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import Phase, assume, given, settings
 from hypothesis import strategies as st
 
 from ipc1_control.planning import (
@@ -41,7 +41,9 @@ limits_st = st.builds(
     st.floats(0.5, 6.0),
 )
 periods = st.sampled_from([0.01, 0.02, 0.005])
-FEW = settings(max_examples=40, deadline=None)
+# Plans run thousands of periods per example: no shrinking, so a failure reports its first
+# counter-example in seconds instead of minimising it for minutes.
+FEW = settings(max_examples=40, deadline=None, phases=[Phase.explicit, Phase.reuse, Phase.generate])
 
 
 def within(value: float, limit: float) -> bool:
