@@ -1,0 +1,240 @@
+"""Text of each status panel, as pure functions of the console state (rich Text, no Textual).
+
+Kept apart from the widgets so the wording (what a refused command, a stale stream, a dead
+process look like) is unit-testable and the widgets stay one line each.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from rich.table import Table
+from rich.text import Text
+
+from omnilab.robot import Robot
+from tui import mapview
+from tui.state import ConsoleState, fmt_num
+
+MODE_STYLE = {
+    "idle": "bold white",
+    "jog": "bold cyan",
+    "mission": "bold green",
+    "paused": "bold yellow",
+    "estop": "bold white on red",
+}
+
+
+def _d(obj: Any, *path: str) -> Any:
+    for p in path:
+        if not isinstance(obj, dict):
+            return None
+        obj = obj.get(p)
+    return obj
+
+
+def status_panel(state: ConsoleState, now_s: float) -> Text:
+    """Mode, task and progress, poses (odometer, truth, difference), velocities."""
+    t = Text()
+    data = state.ipc1.data if state.ipc1.fresh(now_s) else None
+    mode = str(_d(data, "mode") or "")
+    t.append("Mode  ", style="bold")
+    t.append(f" {state.mode_text(now_s)} ", style=MODE_STYLE.get(mode, "bold red"))
+    jog = _d(data, "jog", "speed_m_s")
+    t.append(f"   jog {fmt_num(jog, '{:.2f}')} m/s")
+    if _d(data, "recording"):
+        t.append("  REC", style="bold red")
+    t.append("\n")
+    mission = _d(data, "mission") or {}
+    task = _d(data, "task") or {}
+    if isinstance(mission, dict) and mission.get("source"):
+        idx, count = mission.get("task_index"), mission.get("task_count")
+        t.append(f"Task  {mission.get('state', '')} {mission.get('source')}")
+        if isinstance(idx, int) and isinstance(count, int) and idx >= 0:
+            t.append(f"  [{idx + 1}/{count}]")
+        t.append("\n")
+        label = task.get("label") if isinstance(task, dict) else None
+        frac = task.get("progress") if isinstance(task, dict) else None
+        t.append(f"      {label or mission.get('task') or ''}")
+        if isinstance(frac, (int, float)):
+            bar = round(max(0.0, min(1.0, float(frac))) * 20)
+            t.append("  " + "█" * bar + "·" * (20 - bar) + f" {100 * float(frac):3.0f}%")
+        t.append("\n")
+        if mission.get("message"):
+            t.append(f"      {mission.get('message')}\n", style="yellow")
+    else:
+        t.append("Task  none\n")
+    t.append(f"{'':6}{'x [m]':>9}{'y [m]':>9}{'hdg [°]':>9}\n", style="bold")
+    odo, tru, err = state.odo_pose(), state.true_pose(), state.pose_error()
+    if not state.ipc1.fresh(now_s):
+        odo = None
+    if not state.truth.fresh(now_s):
+        tru, err = None, None
+    for name, p in (("odom", odo), ("truth", tru), ("diff", err)):
+        if p is None:
+            t.append(f"{name:6}{'-':>9}{'-':>9}{'-':>9}\n")
+        else:
+            t.append(f"{name:6}{p[0]:+9.3f}{p[1]:+9.3f}{math.degrees(p[2]):+9.1f}\n")
+    t.append(f"{'':6}{'vx m/s':>9}{'vy m/s':>9}{'ω °/s':>9}\n", style="bold")
+    for name, key in (("cmd", "velocity_cmd"), ("meas", "velocity_meas")):
+        v = _d(data, key) or {}
+        om = v.get("omega") if isinstance(v, dict) else None
+        t.append(
+            f"{name:6}{fmt_num(_d(v, 'vx'), '{:+9.3f}'):>9}{fmt_num(_d(v, 'vy'), '{:+9.3f}'):>9}"
+            f"{fmt_num(math.degrees(om) if isinstance(om, (int, float)) else None, '{:+9.1f}'):>9}"
+            "\n"
+        )
+    if state.last_reply:
+        style = "bold red" if state.last_reply.startswith("refused") else "green"
+        t.append(state.last_reply, style=style)
+    return t
+
+
+def wheels_panel(state: ConsoleState, now_s: float) -> Table | Text:
+    """Per wheel: target and measured speed, duty, current, following error."""
+    data = state.ipc1.data if state.ipc1.fresh(now_s) else None
+    w = _d(data, "wheels")
+    if not isinstance(w, dict):
+        return Text("wheels: " + state.ipc1.since_text(), style="dim")
+    table = Table(box=None, padding=(0, 1), expand=False, show_edge=False)
+    for col in ("wheel", "meas rad/s", "duty", "I [A]", "err [mrad]"):
+        table.add_column(col, justify="right")
+    names = w.get("names") or []
+    for i, name in enumerate(names):
+
+        def at(key: str, i: int = i) -> Any:
+            v = w.get(key)
+            return v[i] if isinstance(v, list) and i < len(v) else None
+
+        err = at("following_error_rad")
+        table.add_row(
+            str(name),
+            fmt_num(at("velocity_rad_s"), "{:+.2f}"),
+            fmt_num(at("duty"), "{:+.2f}"),
+            fmt_num(at("current_a"), "{:+.2f}"),
+            fmt_num(None if err is None else 1000 * err, "{:+.1f}"),
+        )
+    return table
+
+
+def link_panel(state: ConsoleState, now_s: float) -> Text:
+    """Serial link state and statistics (IPC-1 side), IPC-2 sonar rates, executive jitter,
+    and, under `omnilab up`, each child process."""
+    t = Text()
+    data = state.ipc1.data if state.ipc1.fresh(now_s) else None
+    link = _d(data, "link") or {}
+    stats = _d(link, "stats") or {}
+    lstate = str(_d(link, "state") or ("?" if data else "no data"))
+    up = _d(link, "up")
+    t.append("Link  ", style="bold")
+    t.append(f" {lstate} ", style="bold black on green" if up else "bold white on red")
+    rtt = _d(stats, "rtt_s")
+    hb = _d(stats, "heartbeat_age_s")
+    t.append(
+        f" rtt {fmt_num(None if rtt is None else rtt * 1000, '{:.1f}')} ms"
+        f"  hb age {fmt_num(None if hb is None else hb * 1000, '{:.0f}')} ms\n"
+    )
+    t.append(
+        f"      frames {fmt_num(_d(stats, 'frames_good'), '{:.0f}')}"
+        f"  crc {fmt_num(_d(stats, 'crc_errors'), '{:.0f}')}"
+        f"  gaps {fmt_num(_d(stats, 'gaps'), '{:.0f}')}"
+        f"  lost {fmt_num(_d(stats, 'lost_frames'), '{:.0f}')}"
+        f"  resync {fmt_num(_d(stats, 'resyncs'), '{:.0f}')}\n"
+    )
+    ipc2 = state.ipc2.data if state.ipc2.fresh(now_s) else None
+    rates = _d(ipc2, "rate_hz")
+    t.append("IPC-2 ", style="bold")
+    if isinstance(rates, list):
+        t.append("sonar Hz " + " ".join(fmt_num(r, "{:.1f}") for r in rates) + "\n")
+    else:
+        t.append(state.ipc2.since_text() + "\n", style="red")
+    ex = _d(data, "executive") or {}
+    t.append("Exec  ", style="bold")
+    if ex:
+        p99 = _d(ex, "late_p99_s")
+        mx = _d(ex, "late_max_s")
+        t.append(
+            f"late p99 {fmt_num(None if p99 is None else p99 * 1e6, '{:.0f}')} us"
+            f"  max {fmt_num(None if mx is None else mx * 1e6, '{:.0f}')} us"
+            f"  overruns {fmt_num(_d(ex, 'overruns'), '{:.0f}')}\n"
+        )
+    else:
+        t.append("-\n")
+    t.append("Alive ", style="bold")
+    names = list(state.processes) or ["world", "ipc1", "ipc2"]
+    for name in names:
+        alive = state.alive.get(name, False)
+        proc = state.processes.get(name)
+        if proc is not None and not proc.running:
+            label, style = f"{name} DOWN(exit {proc.exit_code})", "bold white on red"
+        elif alive:
+            label, style = name, "bold black on green"
+        else:
+            label, style = f"{name} ?", "bold black on yellow"
+        t.append(f" {label} ", style=style)
+        t.append(" ")
+    return t
+
+
+def sonar_panel(state: ConsoleState, now_s: float, robot: Robot, width: int = 30) -> Text:
+    """Eight range bars: length = range / max range; green when valid, red 'no echo' when not."""
+    t = Text()
+    data = state.ipc1.data if state.ipc1.fresh(now_s) else None
+    sonar = _d(data, "sonar")
+    max_r = robot.sonar.max_range_m
+    n = len(robot.sonar.transducer)
+    for i in range(n):
+        ang = robot.sonar.transducer[i].angle_deg
+        t.append(f"S{i} {ang:+5.0f}° ", style="bold")
+        item = sonar[i] if isinstance(sonar, list) and i < len(sonar) else None
+        rng = _d(item, "range_m")
+        valid = bool(_d(item, "valid"))
+        if item is None:
+            t.append("·" * width + "  no data\n", style="dim")
+            continue
+        if valid and isinstance(rng, (int, float)):
+            fill = round(max(0.0, min(1.0, rng / max_r)) * width)
+            t.append("█" * fill, style="green")
+            t.append("·" * (width - fill), style="grey30")
+            t.append(f" {rng:5.2f} m\n")
+        else:
+            t.append("░" * width, style="red")
+            label = "no echo" if rng is None else f"{rng:.2f} m ✗"
+            t.append(f" {label}\n", style="red")
+    return t
+
+
+def events_panel(state: ConsoleState, lines: int) -> Text:
+    t = Text()
+    for line in list(state.events)[-lines:]:
+        style = "bold red" if ("estop" in line or "LOST" in line or "DOWN" in line) else ""
+        t.append(line + "\n", style=style)
+    return t
+
+
+def scene_of(state: ConsoleState, robot: Robot, now_s: float) -> mapview.Scene:
+    """The map's content from the state: world shapes, poses, sonar beams, paths, teach points."""
+    world = state.world or {}
+    shapes = world.get("shapes") if isinstance(world.get("shapes"), list) else []
+    data = state.ipc1.data if state.ipc1.fresh(now_s) else None
+    sonar = _d(data, "sonar")
+    readings: list[tuple[float | None, bool]] = []
+    if isinstance(sonar, list):
+        for item in sonar:
+            rng = _d(item, "range_m")
+            readings.append(
+                (float(rng) if isinstance(rng, (int, float)) else None, bool(_d(item, "valid")))
+            )
+    return mapview.Scene(
+        shapes=shapes or [],
+        robot_radius_m=robot.body.radius_m,
+        odo_pose=state.odo_pose() if data else None,
+        true_pose=state.true_pose() if state.truth.fresh(now_s) else None,
+        transducers=[(tr.x_m, tr.y_m, tr.angle_rad) for tr in robot.sonar.transducer],
+        sonar=readings,
+        max_range_m=robot.sonar.max_range_m,
+        plan_path=state.plan_path,
+        odo_trail=list(state.odo_trail),
+        truth_trail=list(state.truth_trail),
+        teach_points=[(p.x_m, p.y_m) for p in state.teach_points],
+    )
