@@ -247,10 +247,10 @@ class Plan(ABC):
 
     def pose_at(self, k: int) -> Pose2D:
         """World pose after k periods; clamped to start / end outside 0..n; end exactly at n."""
-        if k <= 0:
-            return self.start
         if k >= self.n_periods:
             return self.end
+        if k <= 0:
+            return self.start
         return self._pose(k)
 
     def displacement(self, k: int) -> tuple[float, float, float]:

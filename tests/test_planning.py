@@ -29,7 +29,10 @@ from ipc1_control.planning import (
 from omnilab.geometry import Pose2D, se2_exp, wrap_angle
 from omnilab.robot import Robot
 
-TOL = 1e-9  # relative slack on limits (period counts are rounded with a 1e-9 slack)
+# Slack on limits: relative 1e-9 (period counts are rounded with a 1e-9 slack) plus absolute 1e-9
+# (an acceleration is a second difference of positions of metres over T^2 = 2.5e-5 s^2, so float
+# rounding of the positions alone is ~1e-11).
+TOL = 1e-9
 
 coord = st.floats(-5.0, 5.0, allow_nan=False)
 poses = st.builds(Pose2D, coord, coord, st.floats(-math.pi, math.pi, allow_nan=False))
@@ -47,7 +50,7 @@ FEW = settings(max_examples=40, deadline=None, phases=[Phase.explicit, Phase.reu
 
 
 def within(value: float, limit: float) -> bool:
-    return abs(value) <= limit * (1.0 + TOL) + 1e-12
+    return abs(value) <= limit * (1.0 + TOL) + TOL
 
 
 # ------------------------------------------------------------------------------------------
