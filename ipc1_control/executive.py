@@ -517,6 +517,7 @@ class Controller:
             executive = dict(sched.stats.summary())
             executive["tasks"] = sched.task_stats()
         executive["stale_drive_ticks"] = self.stale_drive_ticks
+        executive["drive_states"] = self.drive_states
         prog = self.planning.progress
         return {
             "t": t_s,

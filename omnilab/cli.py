@@ -23,6 +23,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plan": ("plan", "plot a task file's planned path and velocity profiles to a PNG"),
     "sim": ("sim", "run the world process: the robot's hardware and its room, on Zenoh"),
     "ipc2": ("ipc2", "run the sonar host (IPC-2): sonars fired, filtered, sent to IPC-1"),
+    "ipc1": ("ipc1", "run the controller host (IPC-1): servo, kinematics, missions, report"),
+    "up": ("up", "start world, IPC-2 and IPC-1 and open the operator console on them"),
+    "tui": ("tui", "open the operator console alone, against a running system"),
 }
 
 

@@ -1,0 +1,165 @@
+"""`Ipc1Client`: the `ipc1/cmd` command set as Python methods, for the console and scripts.
+
+    with open_session(robot.network, "console") as session:
+        ipc1 = Ipc1Client(session, Keys.of(robot.network))
+        ipc1.speed(0.3)
+        ipc1.jog("forward")        # repeat within limits.jog_deadman_s to keep moving
+        ipc1.start_text("line by 1 0")
+        print(ipc1.status()["pose"])
+
+Every method returns IPC-1's reply, ``{"ok": True, ...}`` or ``{"ok": False, "reason": ...}``;
+no reply in time is a refusal too (the reason says so), so a script never hangs or crashes on
+a missing IPC-1. `status()` returns the latest report received on `ipc1/status` (asking with the
+`status` command only until the first report has arrived).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from link.keys import Keys
+
+DEFAULT_TIMEOUT_S = 2.0
+
+
+class Ipc1Client:
+    """Commands to IPC-1 and its latest report and events."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        *,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        on_event: Callable[[dict[str, Any]], None] | None = None,
+    ):
+        self.session = session
+        self.keys = keys
+        self.timeout_s = timeout_s
+        self.on_event = on_event
+        self._lock = threading.Lock()
+        self._report: dict[str, Any] | None = None
+        self.events: deque[dict[str, Any]] = deque(maxlen=1000)
+        self.reports_received = 0
+
+        def on_status(sample: zenoh.Sample) -> None:
+            try:
+                report = json.loads(sample.payload.to_bytes())
+            except ValueError:
+                return
+            with self._lock:
+                self._report = report
+                self.reports_received += 1
+
+        def on_events(sample: zenoh.Sample) -> None:
+            try:
+                event = json.loads(sample.payload.to_bytes())
+            except ValueError:
+                return
+            self.events.append(event)
+            if self.on_event is not None:
+                self.on_event(event)
+
+        self._subs = [
+            session.declare_subscriber(keys.ipc1_status, on_status),
+            session.declare_subscriber(keys.ipc1_events, on_events),
+        ]
+
+    def close(self) -> None:
+        for sub in self._subs:
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+
+    # -- the one door -------------------------------------------------------------------------
+    def command(self, cmd: str, **args: Any) -> dict[str, Any]:
+        """Send one command and wait for its reply (at most `timeout_s`)."""
+        request = json.dumps({"cmd": cmd, **args})
+        try:
+            replies = self.session.get(self.keys.ipc1_cmd, payload=request, timeout=self.timeout_s)
+            for reply in replies:
+                if reply.ok is not None:
+                    result: dict[str, Any] = json.loads(reply.ok.payload.to_bytes())
+                    return result
+                err = reply.err.payload.to_bytes().decode(errors="replace") if reply.err else ""
+                return {"ok": False, "cmd": cmd, "reason": f"IPC-1 error: {err}"}
+        except (zenoh.ZError, ValueError) as exc:
+            return {"ok": False, "cmd": cmd, "reason": f"request failed: {exc}"}
+        return {
+            "ok": False,
+            "cmd": cmd,
+            "reason": f"no reply from IPC-1 within {self.timeout_s:g} s "
+            f"(is `omnilab ipc1` running on robot '{self.keys.prefix}'?)",
+        }
+
+    # -- one method per command ---------------------------------------------------------------
+    def jog(self, direction: str) -> dict[str, Any]:
+        """forward, back, left, right, forward_left, ..., ccw, cw, stop (repeat: deadman)."""
+        return self.command("jog", dir=direction)
+
+    def stop(self) -> dict[str, Any]:
+        return self.command("stop")
+
+    def speed(self, v_m_s: float) -> dict[str, Any]:
+        return self.command("speed", v=v_m_s)
+
+    def set_pose(self, x_m: float, y_m: float, heading_rad: float) -> dict[str, Any]:
+        return self.command("pose", x=x_m, y=y_m, heading=heading_rad)
+
+    def teach_point(self) -> dict[str, Any]:
+        return self.command("teach", action="point")
+
+    def teach_list(self) -> dict[str, Any]:
+        return self.command("teach", action="list")
+
+    def teach_clear(self) -> dict[str, Any]:
+        return self.command("teach", action="clear")
+
+    def teach_save(self, path: str) -> dict[str, Any]:
+        return self.command("teach", action="save", path=path)
+
+    def teach_load(self, path: str) -> dict[str, Any]:
+        return self.command("teach", action="load", path=path)
+
+    def start_file(self, path: str) -> dict[str, Any]:
+        return self.command("start", file=path)
+
+    def start_text(self, text: str) -> dict[str, Any]:
+        return self.command("start", text=text)
+
+    def pause(self) -> dict[str, Any]:
+        return self.command("pause")
+
+    def resume(self) -> dict[str, Any]:
+        return self.command("resume")
+
+    def abort(self) -> dict[str, Any]:
+        return self.command("abort")
+
+    def estop(self) -> dict[str, Any]:
+        return self.command("estop")
+
+    def reset(self) -> dict[str, Any]:
+        return self.command("reset")
+
+    def record_start(self, path: str) -> dict[str, Any]:
+        return self.command("record", action="start", path=path)
+
+    def record_stop(self) -> dict[str, Any]:
+        return self.command("record", action="stop")
+
+    def status(self) -> dict[str, Any] | None:
+        """The latest report (None if IPC-1 has not answered at all)."""
+        with self._lock:
+            report = self._report
+        if report is not None:
+            return report
+        reply = self.command("status")
+        status = reply.get("status") if reply.get("ok") else None
+        return status if isinstance(status, dict) and status else None

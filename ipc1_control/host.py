@@ -1,0 +1,177 @@
+"""The IPC-1 process: the Controller on the wall clock at 1 kHz, wired to Zenoh in a few lines.
+
+Everything is built from the robot description: a Scheduler on WallClock(spin_s=0.0002) ticking
+every `rates.servo_period_s`, the serial endpoint (its receive task is the sensor-receive event
+task, run when the line's receive interrupt sets its flag), the drive bus, and the Controller's
+tasks in the paper's priority order (executive.py lists them).
+
+Threads: the scheduler (main thread) runs every task; Zenoh callbacks only store (drive/state:
+one reference store) or queue (ipc1/cmd: validated, then queued for the next tick). The command
+queryable keeps the Query object: the reply is sent from the scheduler thread once the command
+has been applied or refused, and the query is dropped (finalised) right after.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import signal
+import sys
+from collections.abc import Sequence
+from types import FrameType
+from typing import IO, Any
+
+import zenoh
+
+from ipc1_control.commands import CommandError, parse_command, refusal
+from ipc1_control.executive import PRIO_SENSOR, Controller
+from link.bus import BusError, DriveCommand, DriveState, decode_drive_state, encode_drive_command
+from link.endpoint import SerialEndpoint
+from link.keys import Keys
+from link.session import open_session
+from link.zenoh_wire import LinkControl, ZenohWire
+from omnilab.robot import Robot
+from omnilab.runtime import Scheduler, Tick, WallClock, try_realtime
+
+
+class ZenohDriveBus:
+    """`drive/cmd` out, `drive/state` in (decoded lazily at the servo tick, once per sample)."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys):
+        self._pub = session.declare_publisher(
+            keys.drive_cmd, express=True, congestion_control=zenoh.CongestionControl.DROP
+        )
+        self._raw: bytes | None = None
+        self._decoded_from: bytes | None = None
+        self._state: DriveState | None = None
+        self.bad_states = 0
+        self.seq = 0
+
+        def on_state(sample: zenoh.Sample) -> None:
+            self._raw = sample.payload.to_bytes()  # the only work: store it
+
+        self._sub = session.declare_subscriber(keys.drive_state, on_state)
+
+    def send_duties(self, duties: Sequence[float], t_s: float) -> None:
+        self.seq = (self.seq + 1) & 0xFFFFFFFF
+        self._pub.put(encode_drive_command(DriveCommand(self.seq, t_s, tuple(duties))))
+
+    def latest_state(self) -> DriveState | None:
+        raw = self._raw
+        if raw is not None and raw is not self._decoded_from:
+            self._decoded_from = raw
+            try:
+                self._state = decode_drive_state(raw)
+            except BusError:
+                self.bad_states += 1  # count and drop: the last good state stays
+        return self._state
+
+    def close(self) -> None:
+        for thing in (self._sub, self._pub):
+            with contextlib.suppress(zenoh.ZError):
+                thing.undeclare()
+
+
+def run_ipc1(
+    robot: Robot, *, duration_s: float | None = None, out: IO[str] | None = None
+) -> dict[str, Any]:
+    """Run IPC-1 until SIGINT/SIGTERM (or `duration_s`); return its final statistics."""
+    stream = out or sys.stdout
+
+    def say(text: str) -> None:
+        print(f"[ipc1] {text}", file=stream, flush=True)
+
+    keys = Keys.of(robot.network)
+    clock = WallClock(spin_s=0.0002)
+    sched = Scheduler(
+        clock,
+        robot.rates.servo_period_s,
+        on_error=lambda name, exc: say(f"task {name} failed: {type(exc).__name__}: {exc}"),
+    )
+
+    def stop(_sig: int, _frame: FrameType | None) -> None:
+        sched.stop()
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    say(try_realtime())
+    session = open_session(robot.network, "ipc1")
+    closers: list[Any] = []
+    try:
+        wire = ZenohWire(session, keys, "ipc1")  # declares the liveliness token alive/ipc1
+        closers.append(wire)
+        endpoint = SerialEndpoint(robot, "ipc1", wire, clock, sched, priority=PRIO_SENSOR)
+        endpoint.on_state_change = lambda state, reason: say(f"link {state}: {reason}")
+        link = LinkControl(session, keys, endpoint)
+        closers.append(link)
+        drive = ZenohDriveBus(session, keys)
+        closers.append(drive)
+        status_pub = session.declare_publisher(keys.ipc1_status)
+        events_pub = session.declare_publisher(keys.ipc1_events)
+        closers += [status_pub, events_pub]
+
+        def publish_event(record: dict[str, Any]) -> None:
+            events_pub.put(json.dumps(record))
+            say(f"event {record['event']}: " + json.dumps(record))
+
+        controller = Controller(
+            robot,
+            drive,
+            endpoint=endpoint,
+            publish_status=lambda report: status_pub.put(json.dumps(report)),
+            publish_event=publish_event,
+        )
+        controller.install(sched)
+
+        def on_cmd(query: zenoh.Query) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+
+            def reply(result: dict[str, Any]) -> None:
+                try:
+                    query.reply(keys.ipc1_cmd, json.dumps(result))
+                finally:
+                    query.drop()
+
+            try:
+                command = parse_command(payload, robot)
+            except CommandError as exc:
+                reply(refusal(exc.name, exc.reason))
+                return
+            if command.name == "status":  # read-only: answered at once from the last report
+                reply({"ok": True, "cmd": "status", "status": controller.last_report})
+                return
+            controller.submit(command, reply)
+
+        closers.append(session.declare_queryable(keys.ipc1_cmd, on_cmd))
+
+        def link_stats(_tick: Tick) -> None:
+            link.publish()
+
+        sched.add_periodic(
+            "link-stats", robot.rates.report_period_s, link_stats, priority=9, offset_ticks=1
+        )
+
+        say(
+            f"robot '{robot.name}' id {robot.network.robot_id} on {robot.network.ipc1}: "
+            f"servo {1 / robot.rates.servo_period_s:.0f} Hz, kinematics every "
+            f"{robot.rates.ticks(robot.rates.kinematics_period_s)} ticks, controller "
+            f"'{robot.servo.controller}'"
+        )
+        sched.run(duration_s=duration_s)
+        final = {
+            **sched.stats.summary(),
+            "drive_states": controller.drive_states,
+            "bad_drive_states": drive.bad_states,
+            "mode": controller.system.mode.value,
+        }
+        say("stopped: " + json.dumps(final))
+        return final
+    finally:
+        for thing in reversed(closers):
+            with contextlib.suppress(Exception):  # closing anyway
+                if hasattr(thing, "undeclare"):
+                    thing.undeclare()
+                else:
+                    thing.close()
+        session.close()
+        for s, handler in old.items():
+            signal.signal(s, handler)

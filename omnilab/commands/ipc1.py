@@ -1,0 +1,23 @@
+"""`omnilab ipc1`: the controller host (IPC-1) on Zenoh: servo, kinematics, missions, report."""
+
+from __future__ import annotations
+
+import argparse
+
+from omnilab.cli import add_robot_options
+from omnilab.robot import load_robot
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_robot_options(parser)
+    parser.add_argument(
+        "--duration", metavar="S", type=float, default=None, help="stop after S seconds"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    robot = load_robot(args.robot, args.overrides)
+    from ipc1_control.host import run_ipc1
+
+    run_ipc1(robot, duration_s=args.duration)
+    return 0
