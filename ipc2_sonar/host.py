@@ -1,0 +1,242 @@
+"""The IPC-2 process: the sonar core on the wall clock, the world's sonar bus and the serial line.
+
+One scheduler on a 1 ms tick (robot.rates.servo_period_s) runs, in priority order: the serial
+endpoint's receive, transmit and heartbeat tasks, the sonar task (`SonarCore.tick`) and the status
+task (5 Hz). The tick is the servo tick, not coarser, because the transmitter paces bytes per
+tick (11.5 bytes a tick at 115200 baud) and a scan should leave the moment its window closes;
+the sleep-only wall clock (no spinning) is enough because a 0.25 ms late tick is under 1 % of a
+29 ms listening window.
+
+Pings never block the tick: a group is fired with `session.get(..., handler=callback)`; the
+callback (a Zenoh thread) only stores the reply's bytes for the ping being listened to. The
+sonar task decodes them when the window closes; a reply that comes later is thrown away.
+
+Exit codes: 0 after SIGINT/SIGTERM or --duration; 3 when the world's liveliness token is not
+seen within --world-timeout (the world is not running, or on another endpoint); 2 for a bad
+robot description or option.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import signal
+import sys
+import threading
+import time
+from types import FrameType
+from typing import IO, Any
+
+import zenoh
+
+from ipc2_sonar.core import Echoes, SonarCore
+from link.bus import BusError, decode_ping_reply, encode_ping_request
+from link.endpoint import SerialEndpoint
+from link.keys import Keys
+from link.session import open_session
+from link.zenoh_wire import LinkControl, ZenohWire
+from omnilab.errors import OmnilabError
+from omnilab.robot import Robot
+from omnilab.runtime import Scheduler, Tick, WallClock, try_realtime
+
+STATUS_PERIOD_S = 0.2  # the operator console's refresh (5 Hz)
+EXIT_WORLD_UNREACHABLE = 3
+
+
+class WorldUnreachable(OmnilabError):
+    """The world process did not show up in time: IPC-2 has nothing to ping. Exit code 3."""
+
+    exit_code = EXIT_WORLD_UNREACHABLE
+
+
+class ZenohPinger:
+    """Fires a group as one `sonar/ping` query; the reply callback only stores bytes."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, timeout_s: float):
+        self.session = session
+        self.key = keys.sonar_ping
+        self.timeout_s = timeout_s
+        self._lock = threading.Lock()
+        self._awaited: int | None = None
+        self._payloads: list[bytes] = []
+        self.replies = 0
+        self.late = 0  # replies after their window closed (or for an older ping)
+        self.errors = 0  # error replies and undecodable payloads
+        self.send_errors = 0
+
+    def fire(self, ping_id: int, sensors: tuple[int, ...], t_s: float) -> None:
+        with self._lock:
+            self._awaited = ping_id
+            self._payloads = []
+
+        def on_reply(reply: zenoh.Reply) -> None:  # a Zenoh thread: store and return
+            ok = reply.ok
+            data = ok.payload.to_bytes() if ok is not None else None
+            with self._lock:
+                if ping_id != self._awaited:
+                    self.late += 1
+                elif data is None:
+                    self.errors += 1
+                else:
+                    self._payloads.append(data)
+
+        try:
+            self.session.get(
+                self.key,
+                on_reply,
+                payload=encode_ping_request(sensors),
+                timeout=self.timeout_s,
+                consolidation=zenoh.ConsolidationMode.NONE,
+            )
+        except zenoh.ZError:
+            self.send_errors += 1
+
+    def take(self, ping_id: int) -> Echoes | None:
+        with self._lock:
+            if ping_id != self._awaited:
+                return None
+            payloads, self._payloads, self._awaited = self._payloads, [], None
+        if not payloads:
+            return None
+        echoes: Echoes = {}
+        for data in payloads:
+            try:
+                readings = decode_ping_reply(data)
+            except BusError:
+                self.errors += 1
+                continue
+            self.replies += 1
+            for r in readings:
+                echoes[r.sensor] = r.echo_s
+        return echoes
+
+    def counters(self) -> dict[str, int]:
+        return {
+            "replies": self.replies,
+            "late": self.late,
+            "errors": self.errors,
+            "send_errors": self.send_errors,
+        }
+
+
+def wait_for_world(
+    session: zenoh.Session, keys: Keys, timeout_s: float, stop: threading.Event
+) -> bool:
+    """Whether the world's liveliness token shows up within `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while not stop.is_set():
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        try:
+            for reply in session.liveliness().get(keys.alive("world"), timeout=min(0.5, left)):
+                if reply.ok is not None:
+                    return True
+        except zenoh.ZError:
+            pass
+        stop.wait(min(0.1, max(0.0, deadline - time.monotonic())))
+    return False
+
+
+def run_ipc2(
+    robot: Robot,
+    *,
+    scan_mode: str = "auto",
+    world_timeout_s: float = 10.0,
+    duration_s: float | None = None,
+    out: IO[str] | None = None,
+) -> dict[str, Any]:
+    """Run IPC-2 until SIGINT/SIGTERM (or `duration_s`); return its final statistics.
+
+    Raises WorldUnreachable (exit code 3) when the world is not seen within `world_timeout_s`.
+    """
+    stream = out or sys.stdout
+
+    def say(text: str) -> None:
+        print(f"[ipc2] {text}", file=stream, flush=True)
+
+    keys = Keys.of(robot.network)
+    stop_event = threading.Event()
+    sched_box: list[Scheduler] = []
+
+    def on_signal(_sig: int, _frame: FrameType | None) -> None:
+        stop_event.set()
+        for s in sched_box:
+            s.stop()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    say(try_realtime())
+    session = open_session(robot.network, "ipc2")
+    closers: list[Any] = []
+    try:
+        say(f"waiting up to {world_timeout_s:g} s for the world on {robot.network.world}")
+        if not wait_for_world(session, keys, world_timeout_s, stop_event):
+            if stop_event.is_set():
+                say("stopped before the world appeared")
+                return {"stopped": True}
+            raise WorldUnreachable(
+                f"the world (liveliness {keys.alive('world')}) was not reachable within "
+                f"{world_timeout_s:g} s on {robot.network.world}; is `omnilab sim` running "
+                "with the same network settings?"
+            )
+        clock = WallClock(spin_s=0.0)
+        sched = Scheduler(clock, robot.rates.servo_period_s)
+        sched_box.append(sched)
+        if stop_event.is_set():
+            sched.stop()
+        wire = ZenohWire(session, keys, "ipc2")  # declares the liveliness token alive/ipc2
+        closers.append(wire)
+        endpoint = SerialEndpoint(robot, "ipc2", wire, clock, sched, priority=5)
+        link = LinkControl(session, keys, endpoint)
+        closers.append(link)
+        pinger = ZenohPinger(session, keys, timeout_s=max(0.05, 2 * robot.sonar.listen_window_s))
+        core = SonarCore(robot, pinger, endpoint.send, scan_mode=scan_mode)
+        endpoint.on_command = lambda cmd: core.handle_ctrl(cmd, clock.now())
+        endpoint.on_state_change = lambda state, reason: say(f"link {state}: {reason}")
+        status_pub = session.declare_publisher(keys.ipc2_status)
+        closers.append(status_pub)
+
+        def sonar_task(tick: Tick) -> None:
+            core.tick(tick.t)
+
+        def status_task(tick: Tick) -> None:
+            status_pub.put(json.dumps(status(tick.t)).encode())
+
+        def status(t: float) -> dict[str, Any]:
+            data = core.status(t)
+            data["world"] = pinger.counters()
+            data["link"] = link.publish()
+            data["scheduler"] = sched.stats.summary()
+            return data
+
+        sched.add_periodic("sonar", robot.rates.servo_period_s, sonar_task, priority=10)
+        sched.add_periodic("status", STATUS_PERIOD_S, status_task, priority=20, offset_ticks=1)
+        say(
+            f"robot '{robot.name}' id {robot.network.robot_id} on {robot.network.ipc2}: "
+            f"{core.n} transducers, groups {[list(g) for g in core.schedule.groups]}, "
+            f"window {core.schedule.listen_window_s * 1e3:.2f} ms, scans per {core.scan_mode}"
+        )
+        sched.run(duration_s=duration_s)
+        final = status(clock.now())
+        say(
+            "stopped: "
+            + json.dumps(
+                {
+                    "stats": final["stats"],
+                    "rate_hz": final["rate_hz"],
+                    "world": final["world"],
+                    "scheduler": final["scheduler"],
+                }
+            )
+        )
+        return final
+    finally:
+        for thing in reversed(closers):
+            with contextlib.suppress(Exception):  # closing anyway
+                if hasattr(thing, "undeclare"):
+                    thing.undeclare()
+                else:
+                    thing.close()
+        session.close()
+        for s, handler in old.items():
+            signal.signal(s, handler)
