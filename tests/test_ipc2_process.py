@@ -174,6 +174,18 @@ def test_ipc2_sees_the_world_and_obeys_sensor_ctrl(
         assert all(rates[i] < 2.0 for i in (1, 3, 4, 5, 6, 7)), rates
         assert status["link"]["state"] in ("up", "degraded"), status["link"]
 
+        # IPC-1 goes away: IPC-2 sees the link down and keeps sensing and sending.
+        ipc1.close()
+        scans_before = statuses[-1]["stats"]["scans"]
+        assert wait_for(lambda: statuses[-1]["link"]["state"] == "down", timeout_s=5.0), logs()
+        assert wait_for(lambda: statuses[-1]["stats"]["scans"] > scans_before + 10, 5.0)
+        # IPC-1 returns (a new endpoint, a new token): scans arrive again, no restart needed.
+        ipc1 = FakeIpc1(net_robot, session, keys)
+        assert wait_for(lambda: len(ipc1.since(0)) > 5, timeout_s=10.0), logs()
+        assert abs((_mm(ipc1.latest(), 0) or 0) - WALL_MM) <= TOL_MM
+        assert wait_for(lambda: statuses[-1]["link"]["state"] == "up", timeout_s=5.0), logs()
+        assert ipc2.alive()
+
         # Clean shutdown on SIGTERM.
         processes.signal("ipc2", signal.SIGTERM)
         assert wait_for(lambda: not ipc2.alive(), timeout_s=5.0), logs()
