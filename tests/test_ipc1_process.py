@@ -94,3 +94,79 @@ def test_jog_over_ipc1_cmd_moves_the_robot_in_the_world(
             truth.sub.undeclare()
             client.close()
     assert sim.alive() and ipc1.alive(), ipc1.tail()
+
+
+def edit(session: zenoh.Session, keys: Keys, request: dict[str, Any]) -> None:
+    replies = list(session.get(keys.sim_edit, payload=json.dumps(request), timeout=2.0))
+    assert replies and replies[0].ok is not None
+    assert json.loads(replies[0].ok.payload.to_bytes())["ok"], replies[0].ok.payload.to_bytes()
+
+
+def test_mission_with_ipc2_and_the_serial_line_pauses_for_a_box_and_completes(
+    processes: ProcessGroup, net_overrides: list[str], net_robot: Robot
+) -> None:
+    sets = [a for o in net_overrides for a in ("--set", o)]
+    sim = processes.start_omnilab("sim", ["sim", *sets])
+    ipc2 = processes.start_omnilab("ipc2", ["ipc2", *sets])
+    ipc1 = processes.start_omnilab("ipc1", ["ipc1", *sets])
+    keys = Keys.of(net_robot.network)
+    net = net_robot.network
+
+    def logs() -> str:
+        return f"sim:\n{sim.tail()}\nipc2:\n{ipc2.tail()}\nipc1:\n{ipc1.tail()}"
+
+    assert wait_for(
+        lambda: listening(net.world) and listening(net.ipc1) and listening(net.ipc2), 20.0
+    ), logs()
+    with open_session(net, "console") as session:
+        client = Ipc1Client(session, keys)
+        truth = Truth(session, keys)
+        try:
+            # The line is up and IPC-2's scans reach IPC-1's sensor base (fresh readings).
+            def sonar_fresh() -> bool:
+                s = client.status() or {}
+                ages = [r["age_s"] for r in s.get("sonar", [])]
+                return bool(s.get("link", {}).get("up")) and all(
+                    a is not None and a < 0.5 for a in ages
+                )
+
+            assert wait_for(sonar_fresh, 30.0), f"{client.status()}\n{logs()}"
+            # A box 1.05 m ahead (near face), in the way of a 1.5 m line.
+            edit(
+                session,
+                keys,
+                {
+                    "op": "add",
+                    "id": "b",
+                    "shape": "box",
+                    "center_m": [1.2, 0.0],
+                    "size_m": [0.3, 0.6],
+                },
+            )
+            reply = client.start_text("sonar off 2 6\nspeed 0.3\nline by 1.5 0\n")
+            assert reply["ok"], reply
+
+            def event(name: str, **match: Any) -> bool:
+                return any(
+                    e["event"] == name and all(e.get(k) == v for k, v in match.items())
+                    for e in client.events
+                )
+
+            # The sensor-control task went to IPC-2 and was acknowledged.
+            assert wait_for(lambda: event("task_done", task="sonar off 2 6"), 5.0), logs()
+            assert wait_for(lambda: event("pause", cause="obstacle"), 15.0), (
+                f"{list(client.events)}\n{logs()}"
+            )
+            time.sleep(0.5)
+            x_stop = truth.latest.x
+            # Stopped short of the box: chassis front (x + 0.25 m) before the face at 1.05 m.
+            assert x_stop + net_robot.body.radius_m < 1.05 - 0.03
+            edit(session, keys, {"op": "remove", "id": "b"})
+            assert wait_for(lambda: event("mission_done"), 20.0), f"{list(client.events)}"
+            assert event("replan")
+            time.sleep(0.5)
+            assert abs(truth.latest.x - 1.5) < 0.02 and abs(truth.latest.y) < 0.02
+        finally:
+            truth.sub.undeclare()
+            client.close()
+    assert sim.alive() and ipc2.alive() and ipc1.alive(), logs()
