@@ -44,9 +44,13 @@ def zenoh_config(
     conf.insert_json5("mode", json.dumps("peer"))
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("connect/endpoints", json.dumps(connect))
-    # Peers that are not up yet are retried instead of failing the open.
+    # Peers that are not up yet are retried instead of failing the open. A process without a
+    # listener (the console, by default) can only be reached by its own connects, so it keeps
+    # retrying them in the background (-1); with 0 ("no retry") it would never see a peer that
+    # starts after it or restarts. Listening processes are reached by whoever starts later.
+    peer_timeout_ms = 0 if listen else -1
     conf.insert_json5("connect/exit_on_failure", json.dumps({"peer": False, "client": False}))
-    conf.insert_json5("connect/timeout_ms", json.dumps({"peer": 0, "client": 0}))
+    conf.insert_json5("connect/timeout_ms", json.dumps({"peer": peer_timeout_ms, "client": 0}))
     conf.insert_json5(
         "connect/retry",
         json.dumps({"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2}),

@@ -182,6 +182,7 @@ class OmnilabConsole(App[int]):
         clock: Callable[[], float] = time.monotonic,
         task_folders: list[Path] | None = None,
         record_dir: Path | None = None,
+        startup: list[dict[str, Any]] | None = None,
     ):
         super().__init__()
         self.robot = robot
@@ -195,6 +196,7 @@ class OmnilabConsole(App[int]):
         self._last_jog: tuple[str, float] = ("", -math.inf)
         self._faults = ("", "")
         self._shown_dead: set[str] = set()
+        self._startup = list(startup or [])  # commands sent once IPC-1 first reports
         self.state.jog_speed_m_s = min(self.state.jog_speed_m_s, robot.limits.max_speed_m_s)
 
     # -- layout ---------------------------------------------------------------------------------
@@ -253,6 +255,10 @@ class OmnilabConsole(App[int]):
     def tick(self) -> None:
         self.drain()
         self._poll_processes()
+        if self._startup and self.state.ipc1.data is not None:
+            for request in self._startup:
+                self._send_startup(request)
+            self._startup.clear()
         self.refresh_panels()
 
     def refresh_panels(self) -> None:
@@ -334,6 +340,18 @@ class OmnilabConsole(App[int]):
             self.state.last_reply = f"refused {what}: {reply.get('reason', '')}"
             self.state.log(self.state.last_reply)
         self.refresh_panels()
+
+    def _send_startup(self, request: dict[str, Any]) -> None:
+        if request.get("cmd") == "record" and request.get("action") == "start":
+            path = str(request.get("path", ""))
+
+            def started(_r: dict[str, Any]) -> None:
+                self.state.recording = path
+                self.state.log(f"recording to {path}")
+
+            self.send(request, on_ok=started)
+        else:
+            self.send(request)
 
     # -- actions --------------------------------------------------------------------------------
     def action_jog(self, direction: str) -> None:

@@ -1,0 +1,187 @@
+"""`omnilab up`: the whole platform in one command, with the operator console in the foreground.
+
+Starts the world, IPC-2 and IPC-1 as separate processes (each logging to RUN_DIR/<name>.log,
+RUN_DIR = runs/<date-time>/ unless --run-dir), waits until each one's liveliness token is seen on
+Zenoh (so the console never opens on a half-started system), then opens the console. Quitting
+the console (q, ctrl+c, a closed terminal, SIGTERM) stops every child; a child that dies while the
+console is open is shown there with its last log lines and can be restarted from it.
+A child that dies or does not come up while starting stops everything, and the error names it
+with the end of its log. `--no-console` keeps the processes running until SIGINT/SIGTERM
+(for scripts, or a console on another machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+import time
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from omnilab.cli import add_robot_options
+from omnilab.errors import RunFailed
+from omnilab.launcher import ProcessGroup
+from omnilab.robot import load_robot
+
+ORDER = ("world", "ipc2", "ipc1")  # IPC-2 waits for the world; IPC-1 for nobody
+COMMAND = {"world": "sim", "ipc2": "ipc2", "ipc1": "ipc1"}
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_robot_options(parser)
+    parser.add_argument(
+        "--world", metavar="FILE", default=None, help="world file (default: the empty room)"
+    )
+    parser.add_argument(
+        "--record", metavar="FILE", default=None, help="record the run to this MCAP file"
+    )
+    parser.add_argument(
+        "--run-dir", metavar="DIR", default=None, help="log folder (default: runs/<date-time>/)"
+    )
+    parser.add_argument(
+        "--timeout", metavar="S", type=float, default=20.0, help="wait this long for each process"
+    )
+    parser.add_argument(
+        "--no-console", action="store_true", help="start the processes only; stop on ctrl+c"
+    )
+
+
+def child_args(name: str, args: argparse.Namespace) -> list[str]:
+    """The `omnilab ...` arguments of one child: its command and the same robot options."""
+    out = [COMMAND[name]]
+    if args.robot:
+        out += ["--robot", str(Path(args.robot).resolve())]
+    for ov in args.overrides:
+        out += ["--set", ov]
+    if name == "world" and args.world:
+        out += ["--world", str(Path(args.world).resolve())]
+    return out
+
+
+class Supervisor:
+    """The children of `omnilab up`: start in order, watch, restart, stop all."""
+
+    def __init__(self, args: argparse.Namespace, run_dir: Path):
+        self.args = args
+        self.run_dir = run_dir
+        self.group = ProcessGroup(run_dir)
+        self.restarts: dict[str, int] = dict.fromkeys(ORDER, 0)
+        self._lock = threading.Lock()
+
+    def start(self, name: str) -> None:
+        with self._lock:
+            if name in self.group.children:
+                self.group.stop(name, timeout_s=3.0)
+            self.group.start_omnilab(name, child_args(name, self.args))
+
+    def restart(self, name: str) -> None:
+        self.restarts[name] = self.restarts.get(name, 0) + 1
+        self.start(name)
+
+    def poll(self) -> dict[str, Any]:
+        from tui.state import ProcessInfo
+
+        out: dict[str, Any] = {}
+        with self._lock:
+            for name, child in self.group.children.items():
+                running = child.alive()
+                out[name] = ProcessInfo(
+                    name=name,
+                    running=running,
+                    exit_code=None if running else child.popen.returncode,
+                    log_tail="" if running else child.tail(12),
+                    log_path=str(child.log_path),
+                    restarts=self.restarts.get(name, 0),
+                )
+        return out
+
+    def stop_all(self) -> None:
+        with self._lock:
+            self.group.close(timeout_s=3.0)
+
+
+def wait_alive(sup: Supervisor, robot: Any, names: tuple[str, ...], timeout_s: float) -> None:
+    """Block until each child's liveliness token is seen; RunFailed names the one that is not."""
+    from link.keys import Keys
+    from link.session import open_session
+
+    keys = Keys.of(robot.network)
+    with open_session(robot.network, "console") as session:
+        for name in names:
+            child = sup.group.children[name]
+            deadline = time.monotonic() + timeout_s
+            while True:
+                if not child.alive():
+                    raise RunFailed(
+                        f"{name} exited with code {child.popen.returncode} while starting; "
+                        f"end of {child.log_path}:\n{child.tail(15)}"
+                    )
+                replies = list(session.liveliness().get(keys.alive(name), timeout=0.3))
+                if any(r.ok is not None for r in replies):
+                    print(f"omnilab up: {name} is up (pid {child.pid}, log {child.log_path})")
+                    break
+                if time.monotonic() > deadline:
+                    raise RunFailed(
+                        f"{name} did not come up within {timeout_s:g} s; "
+                        f"end of {child.log_path}:\n{child.tail(15)}"
+                    )
+                time.sleep(0.1)
+
+
+def run(args: argparse.Namespace) -> int:
+    robot = load_robot(args.robot, args.overrides)
+    if args.world:
+        from sim.worldfile import load_world
+
+        load_world(args.world)  # a bad world file fails here, before anything starts
+    run_dir = Path(args.run_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")).resolve()
+    sup = Supervisor(args, run_dir)
+    stop = threading.Event()
+    app: Any = None
+
+    def on_signal(_sig: int, _frame: FrameType | None) -> None:
+        stop.set()
+        if app is not None:  # leave the console from outside its loop; the finally stops all
+            threading.Thread(target=lambda: app.call_from_thread(app.exit, 0)).start()
+        else:
+            raise KeyboardInterrupt
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        print(f"omnilab up: logs in {run_dir}")
+        for name in ORDER:
+            sup.start(name)
+            wait_alive(sup, robot, (name,), args.timeout)
+        if args.no_console:
+            print("omnilab up: all processes up; ctrl+c stops them")
+            signal.signal(signal.SIGINT, lambda *_: stop.set())
+            while not stop.wait(0.5):
+                for name, info in sup.poll().items():
+                    if not info.running:
+                        raise RunFailed(
+                            f"{name} exited with code {info.exit_code}:\n{info.log_tail}"
+                        )
+            return 0
+        from tui.app import OmnilabConsole
+        from tui.bridge import Bridge
+
+        startup = []
+        if args.record:
+            path = str(Path(args.record).resolve())
+            startup.append({"cmd": "record", "action": "start", "path": path})
+        backend = Bridge(robot)
+        app = OmnilabConsole(robot, backend, supervisor=sup, startup=startup)
+        try:
+            app.run()
+        finally:
+            backend.close()
+        return 0
+    finally:
+        sup.stop_all()
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        print(
+            f"omnilab up: stopped {', '.join(sup.group.children) or 'nothing'}; logs in {run_dir}"
+        )
