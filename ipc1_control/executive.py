@@ -33,8 +33,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-import numpy as np
-
 from ipc1_control.bases import (
     LinkState,
     Mode,
@@ -43,14 +41,11 @@ from ipc1_control.bases import (
     SensorBase,
     SonarReading,
     SystemBase,
-    WheelState,
-    frozen_array,
 )
 from ipc1_control.jog import JogController
-from ipc1_control.kinematics import Odometer, OmniKinematics
 from ipc1_control.overload import OverloadMonitor
 from ipc1_control.planning import Interpolator, Plan
-from ipc1_control.servo import make_controllers
+from ipc1_control.servo_loop import ServoLoop
 from link.bus import DriveState
 from link.frames import SonarScan
 from omnilab.geometry import Pose2D, Twist
@@ -160,30 +155,22 @@ class Controller:
         planning_w = self.planning.claim_writer("mission step")
 
         # Control core (kinematics + servo + odometer + overload).
-        self.kinematics = OmniKinematics.from_robot(robot)
-        self.odometer = Odometer(self.kinematics)
-        self.controllers = make_controllers(robot)
+        self.servo = ServoLoop.from_robot(robot)  # subdivision, inverse kinematics, PID, odometer
+        self.kinematics = self.servo.kinematics
+        self.odometer = self.servo.odometer
         self.overload = OverloadMonitor.from_robot(robot)
         self.interpolator = Interpolator()
         self._plan_id_seen = 0
         self._period = 0
         self.kin_status = KinematicsStatus()
-        self._counts_to_rad = 2.0 * math.pi / robot.encoder_counts_per_wheel_rev
-        self._position = np.zeros(self.n)  # measured wheel angles [rad]
-        self._velocity = np.zeros(self.n)  # measured wheel speeds [rad/s]
-        self._current = np.zeros(self.n)
-        self._target = np.zeros(self.n)  # wheel angle targets [rad]
-        self._increment = np.zeros(self.n)  # target increment per tick this period [rad]
-        self._duty = np.zeros(self.n)
-        self._sub_left = 0
-        self._sub_period = -1
-        self._last_state: DriveState | None = None
+        self._zero_duty = [0.0] * self.n
+        self._last_counts: tuple[int, ...] | None = None
+        self._current: tuple[float, ...] = (0.0,) * self.n
         self._state_seq: int | None = None
-        self._have_state = False
         self.stale_drive_ticks = 0  # ticks without a new drive state
         self.drive_states = 0
-        self._max_duty = robot.amplifier.max_duty
         self._commanded = Twist.zero()
+        self._velocity_every = self.subdivisions  # measured body twist: once per period
         self.trip_message = ""
 
         # Mission step: runner, jog, commands.
@@ -266,79 +253,30 @@ class Controller:
     # -- servo (paper i) ------------------------------------------------------------------------
     def servo_task(self, tick: Tick) -> None:
         """One tick of the servo: measure, odometer, subdivide, inverse kinematics, PID, out."""
-        dt = self.servo_dt_s
         state = self.drive.latest_state()
         if state is not None and state.seq != self._state_seq and len(state.counts) == self.n:
-            position = np.array(state.counts, dtype=float) * self._counts_to_rad
-            if self._have_state:
-                assert self._last_state is not None
-                increments = position - self._position
-                state_dt = state.t - self._last_state.t
-                if state_dt > 0:
-                    self._velocity = increments / state_dt
-                self.odometer.update(increments)
-            else:
-                # First contact: targets start where the wheels are, no lurch.
-                self._target = position.copy()
-                for i, c in enumerate(self.controllers):
-                    c.reset(float(position[i]))
-                self._have_state = True
-            self._position = position
-            self._current = np.array(state.currents_a, dtype=float)
+            self._last_counts = state.counts
+            self._current = state.currents_a
             self._state_seq = state.seq
-            self._last_state = state
             self.drive_states += 1
             self.stale_drive_ticks = 0
         else:
-            self.stale_drive_ticks += 1
-
-        disp = self.system.displacement
-        if disp.period != self._sub_period:
-            self._sub_period = disp.period
-            self._increment = (
-                self.kinematics.inverse_displacement(disp.dx_m, disp.dy_m, disp.dtheta_rad)
-                / self.subdivisions
+            self.stale_drive_ticks += 1  # the last counts again: no motion measured this tick
+        if self._last_counts is None:  # no world yet: nothing to close the loop on
+            self.drive.send_duties(self._zero_duty, tick.t)
+            return
+        out = self.servo.tick(self._last_counts, self.system.displacement)
+        self.drive.send_duties(out.duty.tolist(), tick.t)
+        if self.servo.enabled:
+            trip = self.overload.update(
+                self.servo_dt_s, out.following_error_rad, self._current, out.velocity_rad_s
             )
-            self._sub_left = self.subdivisions
-        estop = self.system.mode is Mode.ESTOP
-        if estop or not self._have_state:
-            self._target = self._position.copy()
-            self._duty = np.zeros(self.n)
-            self._sub_left = 0
-        else:
-            if self._sub_left > 0:
-                self._target = self._target + self._increment
-                self._sub_left -= 1
-                ff = self._increment / dt
-            else:
-                ff = np.zeros(self.n)
-            duty = np.empty(self.n)
-            for i, c in enumerate(self.controllers):
-                duty[i] = c.update(
-                    float(self._target[i]), float(self._position[i]), float(ff[i]), dt
-                )
-            np.clip(duty, -self._max_duty, self._max_duty, out=duty)
-            self._duty = duty
-        self.drive.send_duties(self._duty.tolist(), tick.t)
-
-        error = self._target - self._position
-        if self._have_state and not estop:
-            trip = self.overload.update(dt, error, self._current, self._velocity)
             if trip is not None:
                 self.trigger_estop(tick.t, trip.message, wheel=trip.wheel, reason=trip.reason)
-        self._sys.set_pose(self.odometer.pose)
-        self._sys.set_velocity(self.kinematics.forward(self._velocity))
-        self._sys.set_wheels(
-            WheelState(
-                tick.t,
-                frozen_array(self._target),
-                frozen_array(self._position),
-                frozen_array(self._velocity),
-                frozen_array(self._duty),
-                frozen_array(self._current),
-                frozen_array(error),
-            )
-        )
+        self._sys.set_pose(out.pose)
+        if tick.index % self._velocity_every == 0:
+            self._sys.set_velocity(out.twist)
+        self._sys.set_wheels(out.wheel_state(tick.t, self._current))
 
     # -- e-stop and reset -----------------------------------------------------------------------
     def trigger_estop(self, t_s: float, message: str, *, wheel: str = "", reason: str = "") -> None:
@@ -347,8 +285,8 @@ class Controller:
             return
         self._sys.set_mode(Mode.ESTOP, message)
         self.trip_message = message
-        self._duty = np.zeros(self.n)
-        self.drive.send_duties(self._duty.tolist(), t_s)
+        self.servo.disable()
+        self.drive.send_duties(self._zero_duty, t_s)
         self.jog.halt()
         self.mission.abort(t_s, f"emergency stop: {message}", quiet=True)
         self.emit("estop", t_s, wheel=wheel, reason=reason or "operator", message=message)
@@ -356,10 +294,7 @@ class Controller:
     def reset(self, t_s: float) -> None:
         """Leave the e-stop: clear the latch, targets where the wheels are, controllers fresh."""
         self.overload.reset()
-        self._target = self._position.copy()
-        for i, c in enumerate(self.controllers):
-            c.reset(float(self._position[i]))
-        self._sub_left = 0
+        self.servo.enable()
         self.trip_message = ""
         self._sys.set_mode(Mode.IDLE, "reset")
         self.emit("reset", t_s)
@@ -373,7 +308,7 @@ class Controller:
 
     def set_pose(self, pose: Pose2D) -> None:
         """Set the odometer ('set pose' of the menu); wheel targets are unaffected."""
-        self.odometer.set_pose(pose)
+        self.servo.set_pose(pose)
         self._sys.set_pose(pose)
 
     @property
