@@ -43,7 +43,7 @@ JOG_RESEND_S = 0.1  # a held key repeats ~30/s; one command per 0.1 s keeps the 
 REFRESH_S = 0.1  # queue drain and redraw
 JOG_SPEED_STEP_M_S = 0.05
 OBSTACLE_ID = "console-obstacle"
-OBSTACLE_AHEAD_M = 0.8  # centre of the G obstacle in front of the robot's centre
+OBSTACLE_AHEAD_M = 1.0  # centre of the G obstacle in front of the robot's centre
 OBSTACLE_SIZE_M = (0.3, 0.5)
 
 
@@ -472,6 +472,14 @@ class OmnilabConsole(App[int]):
             self.state.last_reply = "refused obstacle: no robot pose yet"
             return
         x, y, h = pose
+        truth = self.state.truth.data or {}
+        vx, vy = truth.get("vx"), truth.get("vy")
+        if (
+            isinstance(vx, (int, float))
+            and isinstance(vy, (int, float))
+            and math.hypot(vx, vy) > 0.05
+        ):
+            h = math.atan2(vy, vx)  # moving: in the way of the motion, not of the heading
         edit = {
             "op": "add",
             "id": OBSTACLE_ID,

@@ -49,9 +49,10 @@ def status_panel(state: ConsoleState, now_s: float) -> Text:
     task = _d(data, "task") or {}
     if isinstance(mission, dict) and mission.get("source"):
         idx, count = mission.get("task_index"), mission.get("task_count")
-        t.append(f"Task  {mission.get('state', '')} {mission.get('source')}")
+        source = str(mission.get("source")).rsplit("/", 1)[-1]
+        t.append(f"Task  {mission.get('state', '')} {source}")
         if isinstance(idx, int) and isinstance(count, int) and idx >= 0:
-            t.append(f"  [{idx + 1}/{count}]")
+            t.append(f"  [{min(idx + 1, count)}/{count}]")
         t.append("\n")
         label = task.get("label") if isinstance(task, dict) else None
         frac = task.get("progress") if isinstance(task, dict) else None

@@ -34,7 +34,10 @@ KEYS_HELP: tuple[tuple[str, str], ...] = (
     ("R", "reset the emergency stop"),
     ("O", "set the odometer pose"),
     ("F", "link-fault panel: break the serial line on purpose, per direction"),
-    ("G", "add / remove an obstacle 0.8 m in front of the robot (in the world)"),
+    (
+        "G",
+        "add / remove an obstacle 1 m ahead of the robot (its motion, or heading) (in the world)",
+    ),
     ("L", "start / stop a recording (MCAP)"),
     ("z  Z  v", "map zoom in / out, follow the robot on/off"),
     ("U", "processes started by `omnilab up`: logs, restart"),

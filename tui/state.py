@@ -156,6 +156,10 @@ class ConsoleState:
         reason = str(data.get("mode_reason") or "")
         if mode == "estop":
             mode = "E-STOP"
+        if "/" in reason:  # a mission's file: its name is enough here
+            reason = reason.rsplit("/", 1)[-1]
+        if len(reason) > 40:
+            reason = reason[:39] + "…"
         return f"{mode} ({reason})" if reason else mode
 
 
