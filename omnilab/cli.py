@@ -26,6 +26,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "ipc1": ("ipc1", "run the controller host (IPC-1): servo, kinematics, missions, report"),
     "up": ("up", "start world, IPC-2 and IPC-1 and open the operator console on them"),
     "tui": ("tui", "open the operator console alone, against a running system"),
+    "run": ("run", "run a task file headless on world, IPC-2 and IPC-1; exit 0 done, 1 failed"),
+    "export": ("export", "write a recording's channels as CSV files, one per channel"),
+    "plot": ("plot", "plot a recording: path, velocity, wheel tracking, sonar (PNG)"),
 }
 
 
