@@ -24,7 +24,7 @@ from typing import IO, Any
 import zenoh
 
 from ipc1_control.commands import CommandError, parse_command, refusal
-from ipc1_control.executive import PRIO_SENSOR, Controller
+from ipc1_control.executive import PRIO_SENSOR, Controller, Recorder
 from link.bus import BusError, DriveCommand, DriveState, decode_drive_state, encode_drive_command
 from link.endpoint import SerialEndpoint
 from link.keys import Keys
@@ -73,9 +73,17 @@ class ZenohDriveBus:
 
 
 def run_ipc1(
-    robot: Robot, *, duration_s: float | None = None, out: IO[str] | None = None
+    robot: Robot,
+    *,
+    duration_s: float | None = None,
+    out: IO[str] | None = None,
+    recorder: Recorder | None = None,
 ) -> dict[str, Any]:
-    """Run IPC-1 until SIGINT/SIGTERM (or `duration_s`); return its final statistics."""
+    """Run IPC-1 until SIGINT/SIGTERM (or `duration_s`); return its final statistics.
+
+    `recorder` is the hook for recordings (`record` commands and tasks, the report and events go
+    to it); without one, `record` is refused with a reason.
+    """
     stream = out or sys.stdout
 
     def say(text: str) -> None:
@@ -119,6 +127,7 @@ def run_ipc1(
             endpoint=endpoint,
             publish_status=lambda report: status_pub.put(json.dumps(report)),
             publish_event=publish_event,
+            recorder=recorder,
         )
         controller.install(sched)
 
