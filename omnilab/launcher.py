@@ -14,7 +14,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -63,11 +63,20 @@ class Child:
 class ProcessGroup:
     """A set of child processes that are all stopped when the group closes."""
 
-    def __init__(self, log_dir: str | Path, *, env: dict[str, str] | None = None):
+    def __init__(
+        self,
+        log_dir: str | Path,
+        *,
+        env: dict[str, str] | None = None,
+        die_with_parent: bool = False,
+    ):
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.env = dict(os.environ if env is None else env)
         self.children: dict[str, Child] = {}
+        # Linux: children get SIGTERM when the thread that started them dies, even by SIGKILL
+        # (no `finally` runs then). Only for owners that start every child from one thread.
+        self.die_with_parent = die_with_parent and sys.platform.startswith("linux")
 
     def start_omnilab(self, name: str, args: Sequence[str]) -> Child:
         """Start `omnilab ARGS...` with this interpreter, logging to LOG_DIR/NAME.log."""
@@ -85,6 +94,7 @@ class ProcessGroup:
             stderr=subprocess.STDOUT,
             env=self.env,
             start_new_session=True,
+            preexec_fn=_die_with_parent(os.getpid()) if self.die_with_parent else None,
         )
         child = Child(name=name, argv=list(argv), log_path=log_path, popen=popen, log=log)
         self.children[name] = child
@@ -127,6 +137,23 @@ class ProcessGroup:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+def _die_with_parent(parent_pid: int) -> Callable[[], None]:
+    """A preexec_fn: SIGTERM this child when its parent dies (prctl PR_SET_PDEATHSIG).
+
+    libc is loaded here, in the parent: between fork and exec the child only makes the call.
+    """
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+
+    def arm() -> None:
+        libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+        if os.getppid() != parent_pid:  # the parent died before the prctl: go now
+            os._exit(1)
+
+    return arm
 
 
 def wait_for(predicate: object, timeout_s: float, interval_s: float = 0.02) -> bool:
