@@ -170,7 +170,11 @@ class TickStats:
 
 
 class Scheduler:
-    """Runs registered tasks, highest priority (lowest number) first, on a base tick."""
+    """Runs registered tasks, highest priority (lowest number) first, on a base tick.
+
+    `timer` measures each task's cost (`task_stats` worst_s): the CPU's perf_counter by default;
+    a virtual-clock run passes the virtual clock's `now` so its reports stay deterministic.
+    """
 
     def __init__(
         self,
@@ -179,6 +183,7 @@ class Scheduler:
         *,
         max_catchup_ticks: int = 20,
         on_error: Callable[[str, BaseException], None] | None = None,
+        timer: Callable[[], float] = time.perf_counter,
     ):
         if tick_s <= 0:
             raise ValueError("tick_s must be positive")
@@ -186,6 +191,7 @@ class Scheduler:
         self.tick_s = tick_s
         self.max_catchup_ticks = max_catchup_ticks
         self.on_error = on_error
+        self._timer = timer
         self.stats = TickStats()
         self._tasks: list[_Task] = []
         self._tick = 0
@@ -238,7 +244,7 @@ class Scheduler:
                     continue
             elif (index - task.offset) % task.every != 0:
                 continue
-            started = time.perf_counter()
+            started = self._timer()
             try:
                 task.fn(tick)
             except Exception as exc:  # a task must never take the executive down
@@ -247,7 +253,7 @@ class Scheduler:
                 if self.on_error is not None:
                     self.on_error(task.name, exc)
             task.runs += 1
-            spent = time.perf_counter() - started
+            spent = self._timer() - started
             if spent > task.worst_s:
                 task.worst_s = spent
         self._tick = index + 1

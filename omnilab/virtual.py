@@ -1,0 +1,499 @@
+"""`omnilab run --virtual`: world, IPC-2 and IPC-1 in one process on one virtual clock.
+
+The three hosts keep their own code and their own `Scheduler`, exactly as their processes wire
+them (sim/process.py, ipc2_sonar/host.py, ipc1_control/host.py), with Zenoh replaced by
+in-memory hand-overs:
+
+* drive bus: IPC-1's `send_duties` encodes the same `drive/cmd` bytes and leaves them where the
+  world's subscriber would (`WorldCore.latest_cmd`); the world's physics task leaves its encoded
+  `drive/state` where IPC-1's subscriber would; each side decodes at its own next tick;
+* sonar bus: IPC-2's `DirectPinger` asks the world's `SonarModel` at once (a world answering
+  inside the listening window), under the world's lock like the `sonar/ping` queryable;
+* serial line: a `memory_line()` pair under two `SerialEndpoint`s, paced at the modelled baud
+  rate, with the run's fault profile and seeded injectors, so bytes, CRC errors and gaps are the
+  real code's.
+
+Order within each virtual millisecond (all three schedulers tick at t = k * 1 ms):
+
+1. world: the command IPC-1 sent in the previous millisecond is applied, physics steps 1 ms,
+   the new drive state is handed over (and, when recording, truth every 10 ms);
+2. IPC-2: serial receive/transmit/heartbeat, then the sonar task, whose pings see the world
+   just stepped (the world is one step ahead of the pinger, as a world process that ticked
+   first would be);
+3. IPC-1: kinematics, servo (reads the state from step 1, sends duties that the world applies
+   in step 1 of the next millisecond), sensor receive (bytes IPC-2 put on the line in step 2),
+   commands, mission, report;
+4. the run's own observer (what `omnilab run` does from outside): odometry/plan recording every
+   10 ms and the end-of-run check.
+
+So the drive loop has one tick of latency (state -> duties in the same millisecond as a real
+IPC-1 ticking just after the world, duties -> plant at the next world tick), IPC-2 -> IPC-1
+bytes reach the sensor-receive task in the millisecond they left the UART (well within the
+one-tick worst case of docs/LINK.md), IPC-1 -> IPC-2 bytes the millisecond after.
+Nothing here reads the wall clock except the run's own `wall_s`: a seed gives one recording.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ipc1_control.commands import CommandError, parse_command
+from ipc1_control.executive import PRIO_SENSOR, Controller
+from ipc1_control.tasks.mission import Mission
+from ipc2_sonar.core import DirectPinger, SonarCore
+from link.bus import BusError, DriveCommand, DriveState, decode_drive_state, encode_drive_command
+from link.endpoint import SerialEndpoint
+from link.faults import LinkFaults, parse_link_faults
+from link.frames import Message, SonarScan
+from link.line import memory_line
+from omnilab.errors import UsageError
+from omnilab.geometry import Pose2D, wrap_angle
+from omnilab.robot import Robot
+from omnilab.runtime import Scheduler, Tick, VirtualClock
+from sim.process import WorldCore
+from sim.worldfile import World
+
+RECORD_PERIOD_S = 0.01  # odometry, plan and truth into the recording (what `run --record` does)
+DEFAULT_TIMEOUT_S = 300.0  # simulated seconds before a run that has not finished fails
+EXIT_DONE = 0
+EXIT_FAILED = 1
+
+
+class MemoryDriveBus:
+    """IPC-1's drive bus in memory: the same encoded payloads as `ZenohDriveBus`, no Zenoh.
+
+    `send_duties` stores the `drive/cmd` bytes in the world core (its subscriber's only work);
+    `publish_state` is the world's `drive/state` put; `latest_state` decodes lazily, once per
+    new payload, and keeps the last good state on a bad one (count and drop).
+    """
+
+    def __init__(self, world: WorldCore):
+        self.world = world
+        self._raw: bytes | None = None
+        self._decoded_from: bytes | None = None
+        self._state: DriveState | None = None
+        self.bad_states = 0
+        self.seq = 0
+
+    def send_duties(self, duties: Sequence[float], t_s: float) -> None:
+        self.seq = (self.seq + 1) & 0xFFFFFFFF
+        self.world.latest_cmd = encode_drive_command(DriveCommand(self.seq, t_s, tuple(duties)))
+
+    def publish_state(self, raw: bytes) -> None:
+        self._raw = raw
+
+    def latest_state(self) -> DriveState | None:
+        raw = self._raw
+        if raw is not None and raw is not self._decoded_from:
+            self._decoded_from = raw
+            try:
+                self._state = decode_drive_state(raw)
+            except BusError:
+                self.bad_states += 1
+        return self._state
+
+
+@dataclass
+class RunSummary:
+    """What a run ends with: outcome, times, where the robot thinks it is and where it is."""
+
+    completed: bool
+    exit_reason: str
+    exit_code: int
+    virtual: bool
+    duration_s: float  # simulated (world) time of the run [s]
+    wall_s: float  # wall-clock time the run took [s]
+    speedup: float  # duration_s / wall_s (1.0 for a real run, by construction about)
+    odometer_pose: dict[str, float]  # IPC-1's odometer at the end {x, y, heading} [m, m, rad]
+    true_pose: dict[str, float]  # the world's ground truth at the end
+    pose_error: dict[str, float]  # {position_m, heading_rad}: odometer minus truth
+    distance_m: float  # odometer path length
+    pauses: int
+    replans: int
+    estops: int
+    link: dict[str, Any]  # IPC-1's end of the line (counters, state)
+    link_ipc2: dict[str, Any]  # IPC-2's end
+    mission: dict[str, Any]  # the runner's final status
+    seed: int
+    faults: str
+    recording: str | None = None
+    recording_dropped: int = 0
+    events: list[dict[str, Any]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def text(self) -> str:
+        """The summary a person reads at the end of `omnilab run`."""
+        o, t, e = self.odometer_pose, self.true_pose, self.pose_error
+        s = self.link
+        lines = [
+            f"{'completed' if self.completed else 'NOT completed'}: {self.exit_reason}",
+            f"simulated {self.duration_s:.2f} s in {self.wall_s:.2f} s wall"
+            + (f" ({self.speedup:.1f}x real time, virtual clock)" if self.virtual else ""),
+            f"odometer  x {o['x']:+.4f} m  y {o['y']:+.4f} m  heading "
+            f"{math.degrees(o['heading']):+.2f} deg",
+            f"truth     x {t['x']:+.4f} m  y {t['y']:+.4f} m  heading "
+            f"{math.degrees(t['heading']):+.2f} deg",
+            f"odometer - truth: {e['position_m'] * 1000:.1f} mm, "
+            f"{math.degrees(e['heading_rad']):+.2f} deg; distance {self.distance_m:.3f} m",
+            f"pauses {self.pauses}, replans {self.replans}, e-stops {self.estops}",
+            f"link {s.get('state', '?')}: frames good {s.get('frames_good', 0)}, CRC errors "
+            f"{s.get('crc_errors', 0)}, gaps {s.get('gaps', 0)} (lost {s.get('lost_frames', 0)}), "
+            f"duplicates {s.get('duplicates', 0)}, faults '{self.faults or 'none'}'",
+        ]
+        if self.recording:
+            lines.append(f"recording {self.recording}")
+        return "\n".join(lines)
+
+
+def _seeds(seed: int) -> tuple[int, int, int]:
+    """Independent seeds for the sonar noise and the two endpoints, from the run's one seed."""
+    a, b, c = np.random.SeedSequence(seed).generate_state(3, dtype=np.uint64)
+    return int(a) >> 1, int(b), int(c)
+
+
+def _pose_dict(x_m: float, y_m: float, heading_rad: float) -> dict[str, float]:
+    return {"x": float(x_m), "y": float(y_m), "heading": float(heading_rad)}
+
+
+class VirtualRun:
+    """World + IPC-2 + IPC-1 on one VirtualClock; `step()` is one millisecond of all three.
+
+    Build it, optionally `start_mission`, then `run()` (or `step()` yourself in tests). The
+    hosts are reachable as attributes (`world`, `sonar`, `controller`, the endpoints) to look
+    at, never to drive from outside their tasks.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        world: World,
+        *,
+        seed: int = 0,
+        faults: LinkFaults | str | None = None,
+        scan_mode: str = "auto",
+        recorder: Any | None = None,
+        set_start_pose: bool = True,
+    ):
+        if isinstance(faults, str):
+            faults = parse_link_faults(faults, source="--faults")
+        self.faults = faults or LinkFaults()
+        self.seed = seed
+        sonar_seed, ipc2_seed, ipc1_seed = _seeds(seed)
+        world = dataclasses.replace(world, sonar=dataclasses.replace(world.sonar, seed=sonar_seed))
+        self.robot = robot
+        self.world_file = world
+        self.recorder = recorder
+        self.clock = VirtualClock()
+        self.dt_s = robot.rates.servo_period_s
+        clock = self.clock
+        timer = clock.now  # task costs on the virtual clock: reports stay deterministic
+
+        # -- the world (sim/process.py run_world, without Zenoh) --------------------------------
+        self.world = WorldCore(robot, world)
+        self.world_sched = Scheduler(clock, robot.rates.physics_period_s, timer=timer)
+        self.drive = MemoryDriveBus(self.world)
+        core = self.world
+
+        def physics(_tick: Tick) -> None:
+            self.drive.publish_state(core.tick())
+
+        self.world_sched.add_periodic("physics", robot.rates.physics_period_s, physics, priority=0)
+
+        # -- the serial line ----------------------------------------------------------------------
+        wire2, wire1 = memory_line()
+
+        # -- IPC-2 (ipc2_sonar/host.py run_ipc2) --------------------------------------------------
+        self.ipc2_sched = Scheduler(clock, robot.rates.servo_period_s, timer=timer)
+        self.ipc2_link = SerialEndpoint(
+            robot, "ipc2", wire2, clock, self.ipc2_sched, seed=ipc2_seed, priority=5
+        )
+
+        def ping(sensor: int, _t_s: float) -> float | None:
+            with core.lock:  # as the sonar/ping queryable: one consistent world per ping
+                echo = core.sonar.ping(sensor, core.plant.t)
+            core.counters.pings += 1
+            return echo
+
+        self.pinger = DirectPinger(ping)
+        self.sonar = SonarCore(robot, self.pinger, self.ipc2_link.send, scan_mode=scan_mode)
+        sonar = self.sonar
+        self.ipc2_link.on_command = lambda cmd: sonar.handle_ctrl(cmd, clock.now())
+
+        def sonar_task(tick: Tick) -> None:
+            sonar.tick(tick.t)
+
+        self.ipc2_sched.add_periodic("sonar", robot.rates.servo_period_s, sonar_task, priority=10)
+
+        # -- IPC-1 (ipc1_control/host.py run_ipc1) ------------------------------------------------
+        self.task_errors: list[str] = []
+        self.ipc1_sched = Scheduler(
+            clock,
+            robot.rates.servo_period_s,
+            timer=timer,
+            on_error=lambda name, exc: self.task_errors.append(
+                f"task {name} failed: {type(exc).__name__}: {exc}"
+            ),
+        )
+        self.ipc1_link = SerialEndpoint(
+            robot, "ipc1", wire1, clock, self.ipc1_sched, seed=ipc1_seed, priority=PRIO_SENSOR
+        )
+        self.events: list[dict[str, Any]] = []
+        self.controller = Controller(
+            robot,
+            self.drive,
+            endpoint=self.ipc1_link,
+            publish_event=self.events.append,
+            recorder=recorder,
+        )
+        self.controller.install(self.ipc1_sched)
+        if recorder is not None:
+            self._record_scans()
+
+        # -- the run's observer (what `omnilab run` records from outside the hosts) -------------
+        self.observer = Scheduler(clock, robot.rates.servo_period_s, timer=timer)
+        self.observer.add_periodic("record", RECORD_PERIOD_S, self._record_task, priority=0)
+
+        for ep in (self.ipc1_link, self.ipc2_link):
+            ep.set_faults(self.faults)  # applied at the first tick: cut times count from t = 0
+        if set_start_pose:
+            s = world.start
+            # The operator puts the robot down where the world file says and sets the odometer
+            # there, so odometer and truth share the world frame (a task's `pose` overrides).
+            self.controller.set_pose(Pose2D(s.x_m, s.y_m, math.radians(s.heading_deg)))
+        self.ticks = 0
+        self._replies: list[dict[str, Any]] = []
+
+    # -- recording ----------------------------------------------------------------------------------
+    def _record_scans(self) -> None:
+        """Each scan IPC-1 stores goes to /sonar as it is in the sensor base after storing."""
+        c = self.controller
+        handler = self.ipc1_link.on_message
+        rec = self.recorder
+
+        def on_message(message: Message) -> None:
+            if handler is not None:
+                handler(message)
+            if isinstance(message, SonarScan) and rec is not None and rec.active:
+                t = self.clock.now()
+                readings = c.sensor.readings
+                rec.write(
+                    "sonar",
+                    t,
+                    {
+                        "t": t,
+                        "scan_id": message.scan_id,
+                        "ranges_m": [
+                            r.range_m if math.isfinite(r.range_m) else None for r in readings
+                        ],
+                        "valid": [bool(r.valid) for r in readings],
+                    },
+                )
+
+        self.ipc1_link.on_message = on_message
+
+    def _record_task(self, tick: Tick) -> None:
+        rec = self.recorder
+        if rec is None or not rec.active:
+            return
+        t = tick.t
+        pose = self.controller.system.pose
+        rec.write(
+            "odometry", t, {"t": t, "x": pose.x_m, "y": pose.y_m, "heading": pose.heading_rad}
+        )
+        interp = self.controller.interpolator
+        if interp.plan is not None and not interp.done:
+            p = interp.plan.pose_at(interp.k)
+            rec.write("plan", t, {"t": t, "x": p.x_m, "y": p.y_m, "heading": p.heading_rad})
+        tr = self.world.plant.truth()
+        rec.write(
+            "truth",
+            t,
+            {
+                "t": t,
+                "x": tr.x,
+                "y": tr.y,
+                "heading": tr.heading,
+                "vx": tr.vx,
+                "vy": tr.vy,
+                "omega": tr.omega,
+                "t_world": tr.t,
+            },
+        )
+
+    def record_world(self) -> None:
+        """The world's geometry once, at the start (as `omnilab run` asks `sim/world`)."""
+        import json
+
+        rec = self.recorder
+        if rec is not None and rec.active:
+            t = self.clock.now()
+            rec.write("world", t, {"t": t, **json.loads(self.world.world_payload())})
+
+    # -- driving the run ------------------------------------------------------------------------------
+    def command(self, name: str, **args: Any) -> None:
+        """Hand IPC-1 an operator command as `ipc1/cmd` would; its reply lands in `replies`."""
+        import json
+
+        command = parse_command(json.dumps({"cmd": name, **args}).encode(), self.robot)
+        self.controller.submit(command, self._replies.append)
+
+    @property
+    def replies(self) -> list[dict[str, Any]]:
+        return self._replies
+
+    def start_mission(self, mission: Mission | Path | str) -> None:
+        """Start a mission (a parsed Mission, a task file, or task text) through `start`."""
+        if isinstance(mission, Mission):
+            from ipc1_control.commands import Command
+
+            self.controller.submit(
+                Command("start", {"text": "<mission>"}, mission), self._replies.append
+            )
+            return
+        try:
+            if isinstance(mission, Path):
+                self.command("start", file=str(mission))
+            else:
+                self.command("start", text=mission)
+        except CommandError as exc:
+            raise UsageError(exc.reason) from None
+
+    def step(self) -> None:
+        """One virtual millisecond: world, IPC-2, IPC-1, observer (see the module docstring)."""
+        self.world_sched.step()  # moves the clock to this tick's deadline
+        self.ipc2_sched.step()
+        self.ipc1_sched.step()
+        self.observer.step()
+        self.ticks += 1
+
+    @property
+    def t(self) -> float:
+        return self.clock.now()
+
+    def run(
+        self,
+        *,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        until: Callable[[VirtualRun], bool] | None = None,
+        linger_s: float = 0.0,
+    ) -> RunSummary:
+        """Step until the mission is over (or `until(self)`, or `timeout_s` simulated seconds)."""
+        max_ticks = round(timeout_s / self.dt_s)
+        mission = self.controller.mission
+        wall0 = time.perf_counter()
+        started = False
+        reason = ""
+        while self.ticks < max_ticks:
+            self.step()
+            running = mission.running
+            started = started or running
+            if until is not None and until(self):
+                reason = "stopped by the caller"
+                break
+            if started and not running:
+                break
+            if not started and self._replies and not self._replies[-1].get("ok", True):
+                break  # the start was refused
+        else:
+            reason = f"timeout: not finished after {timeout_s:g} s (simulated)"
+        for _ in range(round(linger_s / self.dt_s)):
+            self.step()
+        wall_s = time.perf_counter() - wall0
+        return self.summary(wall_s, reason)
+
+    def summary(self, wall_s: float, reason: str = "") -> RunSummary:
+        c = self.controller
+        m = c.mission
+        status = m.status()
+        completed = status["state"] == "done" and not reason
+        if not reason:
+            refused = [r for r in self._replies if not r.get("ok", True)]
+            if refused:
+                reason = f"start refused: {refused[-1].get('reason', refused[-1])}"
+            elif completed:
+                reason = "mission done"
+            elif c.trip_message:
+                reason = f"emergency stop: {c.trip_message}"
+            else:
+                reason = f"mission {status['state']}: {status['message']}"
+        pose = c.system.pose
+        tr = self.world.plant.truth()
+        duration_s = self.ticks * self.dt_s
+        estops = [e for e in self.events if e["event"] == "estop"]
+        return RunSummary(
+            completed=completed,
+            exit_reason=reason,
+            exit_code=EXIT_DONE if completed else EXIT_FAILED,
+            virtual=True,
+            duration_s=duration_s,
+            wall_s=wall_s,
+            speedup=duration_s / wall_s if wall_s > 0 else math.inf,
+            odometer_pose=_pose_dict(pose.x_m, pose.y_m, pose.heading_rad),
+            true_pose=_pose_dict(tr.x, tr.y, tr.heading),
+            pose_error={
+                "position_m": math.hypot(pose.x_m - tr.x, pose.y_m - tr.y),
+                "heading_rad": wrap_angle(pose.heading_rad - tr.heading),
+            },
+            distance_m=c.odometer.distance_m,
+            pauses=sum(1 for e in self.events if e["event"] == "pause"),
+            replans=sum(1 for e in self.events if e["event"] == "replan"),
+            estops=len(estops),
+            link=self.ipc1_link.stats.to_dict(),
+            link_ipc2=self.ipc2_link.stats.to_dict(),
+            mission=status,
+            seed=self.seed,
+            faults="" if self.faults == LinkFaults() else self.faults.text(),
+            events=list(self.events),
+        )
+
+
+def run_virtual(
+    robot: Robot,
+    world: World,
+    mission: Mission | Path | str,
+    *,
+    seed: int = 0,
+    faults: LinkFaults | str | None = None,
+    record: str | Path | None = None,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    scan_mode: str = "auto",
+    metadata: dict[str, str] | None = None,
+) -> RunSummary:
+    """Run `mission` on the virtual clock; optionally record it to `record` (MCAP).
+
+    The recording has the channels of a real run (/report, /events, /sonar, /odometry, /plan,
+    /truth, /world, the /link and Foxglove mirrors); the file's metadata carries the wall-clock
+    facts (when, how long), everything else depends only on the inputs and `seed`.
+    """
+    recorder = None
+    if record is not None:
+        from omnilab.recording import Recorder
+
+        meta = {"mode": "virtual", "seed": str(seed), **(metadata or {})}
+        # The writer thread must never drop: a virtual run outpaces it, so its queue is unbounded.
+        recorder = Recorder(metadata=meta, max_queue=1 << 62)
+    run = VirtualRun(robot, world, seed=seed, faults=faults, scan_mode=scan_mode, recorder=recorder)
+    if recorder is not None:
+        recorder.start(record)
+        run.record_world()
+    run.start_mission(mission)
+    try:
+        summary = run.run(timeout_s=timeout_s)
+    finally:
+        if recorder is not None:
+            recorder.stop()
+            recorder.wait_closed(60.0)
+    if recorder is not None:
+        summary.recording = str(record)
+        summary.recording_dropped = recorder.dropped
+    return summary
