@@ -62,6 +62,7 @@ from sim.process import WorldCore
 from sim.worldfile import World
 
 RECORD_PERIOD_S = 0.01  # odometry, plan and truth into the recording (what `run --record` does)
+BOOT_MAX_S = 2.0  # longest wait for the first scans before the mission starts anyway [s]
 DEFAULT_TIMEOUT_S = 300.0  # simulated seconds before a run that has not finished fails
 EXIT_DONE = 0
 EXIT_FAILED = 1
@@ -271,9 +272,10 @@ class VirtualRun:
             # there, so odometer and truth share the world frame (a task's `pose` overrides).
             self.controller.set_pose(Pose2D(s.x_m, s.y_m, math.radians(s.heading_deg)))
         self.ticks = 0
+        self._wall0: float | None = None  # wall clock at the first step (for wall_s only)
         self._replies: list[dict[str, Any]] = []
 
-    # -- recording ----------------------------------------------------------------------------------
+    # -- recording ------------------------------------------------------------------------------
     def _record_scans(self) -> None:
         """Each scan IPC-1 stores goes to /sonar as it is in the sensor base after storing."""
         c = self.controller
@@ -339,7 +341,7 @@ class VirtualRun:
             t = self.clock.now()
             rec.write("world", t, {"t": t, **json.loads(self.world.world_payload())})
 
-    # -- driving the run ------------------------------------------------------------------------------
+    # -- driving the run ------------------------------------------------------------------------
     def command(self, name: str, **args: Any) -> None:
         """Hand IPC-1 an operator command as `ipc1/cmd` would; its reply lands in `replies`."""
         import json
@@ -368,8 +370,23 @@ class VirtualRun:
         except CommandError as exc:
             raise UsageError(exc.reason) from None
 
+    def boot(self, max_s: float = BOOT_MAX_S) -> bool:
+        """Step until IPC-1 sees the line up and a reading of every transducer (True), or `max_s`.
+
+        A real `omnilab run` starts the mission once the three processes are up, by which time
+        scans are flowing; starting at t = 0 would only give a "cannot see" pause first.
+        """
+        c = self.controller
+        for _ in range(round(max_s / self.dt_s)):
+            if c.sensor.link.up and all(math.isfinite(r.t_s) for r in c.sensor.readings):
+                return True
+            self.step()
+        return False
+
     def step(self) -> None:
         """One virtual millisecond: world, IPC-2, IPC-1, observer (see the module docstring)."""
+        if self._wall0 is None:
+            self._wall0 = time.perf_counter()
         self.world_sched.step()  # moves the clock to this tick's deadline
         self.ipc2_sched.step()
         self.ipc1_sched.step()
@@ -390,7 +407,6 @@ class VirtualRun:
         """Step until the mission is over (or `until(self)`, or `timeout_s` simulated seconds)."""
         max_ticks = round(timeout_s / self.dt_s)
         mission = self.controller.mission
-        wall0 = time.perf_counter()
         started = False
         reason = ""
         while self.ticks < max_ticks:
@@ -408,10 +424,16 @@ class VirtualRun:
             reason = f"timeout: not finished after {timeout_s:g} s (simulated)"
         for _ in range(round(linger_s / self.dt_s)):
             self.step()
-        wall_s = time.perf_counter() - wall0
-        return self.summary(wall_s, reason)
+        return self.summary(reason)
 
-    def summary(self, wall_s: float, reason: str = "") -> RunSummary:
+    @property
+    def wall_s(self) -> float:
+        """Wall-clock seconds since the first step."""
+        return 0.0 if self._wall0 is None else time.perf_counter() - self._wall0
+
+    def summary(self, reason: str = "") -> RunSummary:
+        """The run's summary now; `reason` overrides the outcome's own (timeout, caller)."""
+        wall_s = self.wall_s
         c = self.controller
         m = c.mission
         status = m.status()
@@ -475,17 +497,23 @@ def run_virtual(
     /truth, /world, the /link and Foxglove mirrors); the file's metadata carries the wall-clock
     facts (when, how long), everything else depends only on the inputs and `seed`.
     """
-    recorder = None
-    if record is not None:
-        from omnilab.recording import Recorder
+    from omnilab.recording import Recorder
 
-        meta = {"mode": "virtual", "seed": str(seed), **(metadata or {})}
+    recorder: Recorder | None = None
+    if record is not None:
+        meta = {
+            "mode": "virtual",
+            "seed": str(seed),
+            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),  # wall clock
+            **(metadata or {}),
+        }
         # The writer thread must never drop: a virtual run outpaces it, so its queue is unbounded.
         recorder = Recorder(metadata=meta, max_queue=1 << 62)
     run = VirtualRun(robot, world, seed=seed, faults=faults, scan_mode=scan_mode, recorder=recorder)
-    if recorder is not None:
-        recorder.start(record)
+    if recorder is not None and record is not None:
+        recorder.start(Path(record))
         run.record_world()
+    run.boot()
     run.start_mission(mission)
     try:
         summary = run.run(timeout_s=timeout_s)
