@@ -116,10 +116,15 @@ class Panel(Static):
         self.content_fn = content
 
     def on_mount(self) -> None:
+        self._last: Any = None
         self.refresh_content()
 
     def refresh_content(self) -> None:
-        self.update(self.content_fn())
+        """Update only on a change: an update re-lays the screen out, which is what costs."""
+        content = self.content_fn()
+        if content != self._last:
+            self._last = content
+            self.update(content)
 
 
 class OmnilabConsole(App[int]):
@@ -196,6 +201,7 @@ class OmnilabConsole(App[int]):
         self._last_jog: tuple[str, float] = ("", -math.inf)
         self._faults = ("", "")
         self._shown_dead: set[str] = set()
+        self._last_full_s = -math.inf
         self._startup = list(startup or [])  # commands sent once IPC-1 first reports
         self.state.jog_speed_m_s = min(self.state.jog_speed_m_s, robot.limits.max_speed_m_s)
 
@@ -219,6 +225,9 @@ class OmnilabConsole(App[int]):
         yield Footer()
 
     def on_mount(self) -> None:
+        # kept: `self.query` looks at the active screen, which may be a modal over this one
+        self._map = self.query_one(MapWidget)
+        self._panels = list(self.query(Panel))
         self.run_worker(self._start_backend, thread=True, exclusive=False, group="backend")
         self.set_interval(REFRESH_S, self.tick)
 
@@ -253,18 +262,21 @@ class OmnilabConsole(App[int]):
         return n
 
     def tick(self) -> None:
-        self.drain()
+        changed = self.drain() > 0
         self._poll_processes()
         if self._startup and self.state.ipc1.data is not None:
             for request in self._startup:
                 self._send_startup(request)
             self._startup.clear()
-        self.refresh_panels()
+        now = self.now()
+        if changed or now - self._last_full_s >= 1.0:  # at least 1 Hz: staleness must show
+            self._last_full_s = now
+            self.refresh_panels()
 
     def refresh_panels(self) -> None:
-        for panel in self.query(Panel):
+        for panel in self._panels:
             panel.refresh_content()
-        self.query_one(MapWidget).refresh()
+        self._map.refresh()
 
     def _poll_processes(self) -> None:
         if self.supervisor is None:
@@ -516,10 +528,10 @@ class OmnilabConsole(App[int]):
         self.send({"cmd": "record", "action": "start", "path": str(path.resolve())}, on_ok=started)
 
     def action_zoom(self, factor: float) -> None:
-        self.query_one(MapWidget).zoom(factor)
+        self._map.zoom(factor)
 
     def action_follow(self) -> None:
-        m = self.query_one(MapWidget)
+        m = self._map
         m.follow = not m.follow
         m.refresh()
 

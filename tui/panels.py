@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from rich.table import Table
 from rich.text import Text
 
 from omnilab.robot import Robot
@@ -91,15 +90,14 @@ def status_panel(state: ConsoleState, now_s: float) -> Text:
     return t
 
 
-def wheels_panel(state: ConsoleState, now_s: float) -> Table | Text:
+def wheels_panel(state: ConsoleState, now_s: float) -> Text:
     """Per wheel: target and measured speed, duty, current, following error."""
     data = state.ipc1.data if state.ipc1.fresh(now_s) else None
     w = _d(data, "wheels")
     if not isinstance(w, dict):
         return Text("wheels: " + state.ipc1.since_text(), style="dim")
-    table = Table(box=None, padding=(0, 1), expand=False, show_edge=False)
-    for col in ("wheel", "meas rad/s", "duty", "I [A]", "err [mrad]"):
-        table.add_column(col, justify="right")
+    t = Text()
+    t.append(f"{'wheel':6}{'ω rad/s':>9}{'duty':>8}{'I [A]':>8}{'err mrad':>10}\n", style="bold")
     names = w.get("names") or []
     for i, name in enumerate(names):
 
@@ -108,14 +106,12 @@ def wheels_panel(state: ConsoleState, now_s: float) -> Table | Text:
             return v[i] if isinstance(v, list) and i < len(v) else None
 
         err = at("following_error_rad")
-        table.add_row(
-            str(name),
-            fmt_num(at("velocity_rad_s"), "{:+.2f}"),
-            fmt_num(at("duty"), "{:+.2f}"),
-            fmt_num(at("current_a"), "{:+.2f}"),
-            fmt_num(None if err is None else 1000 * err, "{:+.1f}"),
+        t.append(
+            f"{name!s:6}{fmt_num(at('velocity_rad_s'), '{:+.2f}'):>9}"
+            f"{fmt_num(at('duty'), '{:+.2f}'):>8}{fmt_num(at('current_a'), '{:+.2f}'):>8}"
+            f"{fmt_num(None if err is None else 1000 * err, '{:+.1f}'):>10}\n"
         )
-    return table
+    return t
 
 
 def link_panel(state: ConsoleState, now_s: float) -> Text:
