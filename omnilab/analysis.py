@@ -291,7 +291,14 @@ def plot_velocity(data: Mapping[str, Sequence[Mapping[str, Any]]], out: Path) ->
     ):
         if not data.get(topic):
             continue
-        t, v, w = PoseSeries.of(data[topic]).speed()
+        msgs = data[topic]
+        if all(isinstance(m.get(k), (int, float)) for m in msgs for k in ("vx", "vy", "omega")):
+            # The world's own velocity: exact, where differences of receive times would jitter.
+            t = np.array([float(m["t"]) for m in msgs])
+            v = np.array([math.hypot(m["vx"], m["vy"]) for m in msgs])
+            w = np.array([float(m["omega"]) for m in msgs])
+        else:
+            t, v, w = PoseSeries.of(msgs).speed()
         ax_v.plot(t - t0, v, ls, color=color, lw=1.2, label=label)
         ax_w.plot(t - t0, np.degrees(w), ls, color=color, lw=1.2, label=label)
     for ax in (ax_v, ax_w):

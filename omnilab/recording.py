@@ -138,6 +138,7 @@ WORLD = _obj(
     "The world's geometry (sim/world): walls, boxes, circles, bounds",
     {
         "t": _NUM,
+        "t_world": {**_NUM, "description": "the world's own time [s]"},
         "name": {"type": "string"},
         "bounds_m": {"type": "array", "items": _NUM},
         "shapes": {"type": "array", "items": {"type": "object"}},
@@ -412,6 +413,8 @@ def messages_for(
             out.append(("/log", log))
         return out
     msg = dict(record)
+    if name == "world" and "t" in msg:  # sim/world's `t` is world time: keep it aside
+        msg["t_world"] = msg.pop("t")
     msg.setdefault("t", t_s)
     out.append((topic, msg))
     if name == "report":
