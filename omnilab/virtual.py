@@ -36,6 +36,7 @@ Nothing here reads the wall clock except the run's own `wall_s`: a seed gives on
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -54,6 +55,7 @@ from link.endpoint import SerialEndpoint
 from link.faults import LinkFaults, parse_link_faults
 from link.frames import Message, SonarScan
 from link.line import memory_line
+from omnilab.commands.run import LINK_KEYS
 from omnilab.errors import UsageError
 from omnilab.geometry import Pose2D, wrap_angle
 from omnilab.robot import Robot
@@ -66,6 +68,7 @@ BOOT_MAX_S = 2.0  # longest wait for the first scans before the mission starts a
 DEFAULT_TIMEOUT_S = 300.0  # simulated seconds before a run that has not finished fails
 EXIT_DONE = 0
 EXIT_FAILED = 1
+FAIL_EVENTS = ("task_failed", "mission_aborted", "estop")  # as commands/run.py
 
 
 class MemoryDriveBus:
@@ -104,61 +107,62 @@ class MemoryDriveBus:
 
 @dataclass
 class RunSummary:
-    """What a run ends with: outcome, times, where the robot thinks it is and where it is."""
+    """The end of a run, with the fields of `omnilab run`'s summary (commands/run.py) plus the
+    virtual clock's own: simulated and wall time, the speed-up, the seed, the exit code."""
 
     completed: bool
-    exit_reason: str
-    exit_code: int
-    virtual: bool
-    duration_s: float  # simulated (world) time of the run [s]
-    wall_s: float  # wall-clock time the run took [s]
-    speedup: float  # duration_s / wall_s (1.0 for a real run, by construction about)
-    odometer_pose: dict[str, float]  # IPC-1's odometer at the end {x, y, heading} [m, m, rad]
-    true_pose: dict[str, float]  # the world's ground truth at the end
-    pose_error: dict[str, float]  # {position_m, heading_rad}: odometer minus truth
-    distance_m: float  # odometer path length
+    result: str  # why it ended: "mission completed", "estop: ...", "timeout: ..."
+    task_file: str
+    duration_s: float | None  # from mission_start to the end, simulated [s]
+    odometer: dict[str, float]  # IPC-1's odometer at the end {x [m], y [m], heading [rad]}
+    truth: dict[str, float]  # the world's ground truth at the end
+    difference: dict[str, float]  # odometer - truth {x_m, y_m, distance_m, heading_rad}
+    distance_m: float  # odometer path length [m]
     pauses: int
     replans: int
     estops: int
-    link: dict[str, Any]  # IPC-1's end of the line (counters, state)
-    link_ipc2: dict[str, Any]  # IPC-2's end
-    mission: dict[str, Any]  # the runner's final status
-    seed: int
-    faults: str
-    recording: str | None = None
+    link: dict[str, dict[str, Any]]  # role -> state and counters of that end of the line
+    run_dir: str | None = None
+    record: str | None = None
+    virtual: bool = True
+    simulated_s: float = 0.0  # all simulated time, start-up included [s]
+    wall_s: float = 0.0  # wall-clock time of the same [s]
+    speedup: float = 0.0  # simulated_s / wall_s
+    seed: int | None = None
+    faults: str = ""
+    exit_code: int = EXIT_FAILED
     recording_dropped: int = 0
     events: list[dict[str, Any]] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """JSON-ready, as summary.json (events left out: they are in the recording)."""
+        out = dataclasses.asdict(self)
+        out.pop("events")
+        return out
 
     def text(self) -> str:
-        """The summary a person reads at the end of `omnilab run`."""
-        o, t, e = self.odometer_pose, self.true_pose, self.pose_error
-        s = self.link
+        """A few lines for logs and tests (the command line prints run.py's table)."""
+        o, t, d = self.odometer, self.truth, self.difference
         lines = [
-            f"{'completed' if self.completed else 'NOT completed'}: {self.exit_reason}",
-            f"simulated {self.duration_s:.2f} s in {self.wall_s:.2f} s wall"
-            + (f" ({self.speedup:.1f}x real time, virtual clock)" if self.virtual else ""),
-            f"odometer  x {o['x']:+.4f} m  y {o['y']:+.4f} m  heading "
+            f"{'completed' if self.completed else 'NOT completed'}: {self.result}",
+            f"simulated {self.simulated_s:.2f} s in {self.wall_s:.2f} s wall: "
+            f"{self.speedup:.1f}x real time (virtual clock)",
+            f"odometer x {o['x']:+.4f} m, y {o['y']:+.4f} m, heading "
             f"{math.degrees(o['heading']):+.2f} deg",
-            f"truth     x {t['x']:+.4f} m  y {t['y']:+.4f} m  heading "
+            f"truth    x {t['x']:+.4f} m, y {t['y']:+.4f} m, heading "
             f"{math.degrees(t['heading']):+.2f} deg",
-            f"odometer - truth: {e['position_m'] * 1000:.1f} mm, "
-            f"{math.degrees(e['heading_rad']):+.2f} deg; distance {self.distance_m:.3f} m",
+            f"odometer - truth {d['distance_m'] * 1000:.1f} mm, "
+            f"{math.degrees(d['heading_rad']):+.2f} deg; distance {self.distance_m:.3f} m",
             f"pauses {self.pauses}, replans {self.replans}, e-stops {self.estops}",
-            f"link {s.get('state', '?')}: frames good {s.get('frames_good', 0)}, CRC errors "
-            f"{s.get('crc_errors', 0)}, gaps {s.get('gaps', 0)} (lost {s.get('lost_frames', 0)}), "
-            f"duplicates {s.get('duplicates', 0)}, faults '{self.faults or 'none'}'",
         ]
-        if self.recording:
-            lines.append(f"recording {self.recording}")
+        for role, stats in self.link.items():
+            lines.append(f"link at {role}: " + ", ".join(f"{k} {v}" for k, v in stats.items()))
         return "\n".join(lines)
 
 
-def _seeds(seed: int) -> tuple[int, int, int]:
+def _seeds(seed: int | None) -> tuple[int, int, int]:
     """Independent seeds for the sonar noise and the two endpoints, from the run's one seed."""
-    a, b, c = np.random.SeedSequence(seed).generate_state(3, dtype=np.uint64)
+    a, b, c = np.random.SeedSequence(seed or 0).generate_state(3, dtype=np.uint64)
     return int(a) >> 1, int(b), int(c)
 
 
@@ -179,7 +183,7 @@ class VirtualRun:
         robot: Robot,
         world: World,
         *,
-        seed: int = 0,
+        seed: int | None = None,
         faults: LinkFaults | str | None = None,
         scan_mode: str = "auto",
         recorder: Any | None = None,
@@ -190,7 +194,12 @@ class VirtualRun:
         self.faults = faults or LinkFaults()
         self.seed = seed
         sonar_seed, ipc2_seed, ipc1_seed = _seeds(seed)
-        world = dataclasses.replace(world, sonar=dataclasses.replace(world.sonar, seed=sonar_seed))
+        if seed is not None:
+            # A real world process takes its noise seed from the world file; here one --seed
+            # drives the sonar noise too, so runs that differ only in seed differ in noise.
+            world = dataclasses.replace(
+                world, sonar=dataclasses.replace(world.sonar, seed=sonar_seed)
+            )
         self.robot = robot
         self.world_file = world
         self.recorder = recorder
@@ -334,8 +343,6 @@ class VirtualRun:
 
     def record_world(self) -> None:
         """The world's geometry once, at the start (as `omnilab run` asks `sim/world`)."""
-        import json
-
         rec = self.recorder
         if rec is not None and rec.active:
             t = self.clock.now()
@@ -344,8 +351,6 @@ class VirtualRun:
     # -- driving the run ------------------------------------------------------------------------
     def command(self, name: str, **args: Any) -> None:
         """Hand IPC-1 an operator command as `ipc1/cmd` would; its reply lands in `replies`."""
-        import json
-
         command = parse_command(json.dumps({"cmd": name, **args}).encode(), self.robot)
         self.controller.submit(command, self._replies.append)
 
@@ -435,46 +440,54 @@ class VirtualRun:
         """The run's summary now; `reason` overrides the outcome's own (timeout, caller)."""
         wall_s = self.wall_s
         c = self.controller
-        m = c.mission
-        status = m.status()
+        status = c.mission.status()
         completed = status["state"] == "done" and not reason
+        kinds = [e["event"] for e in self.events]
         if not reason:
             refused = [r for r in self._replies if not r.get("ok", True)]
+            ending = next((e for e in self.events if e["event"] in FAIL_EVENTS), None)
             if refused:
-                reason = f"start refused: {refused[-1].get('reason', refused[-1])}"
+                reason = f"IPC-1 refused the mission: {refused[-1].get('reason')}"
             elif completed:
-                reason = "mission done"
-            elif c.trip_message:
-                reason = f"emergency stop: {c.trip_message}"
+                reason = "mission completed"
+            elif ending is not None:
+                why = ending.get("message") or ending.get("reason") or ending["event"]
+                reason = f"{ending['event']}: {why}"
             else:
-                reason = f"mission {status['state']}: {status['message']}"
+                reason = f"mission {status['state']}: {status['message'] or status['state']}"
         pose = c.system.pose
         tr = self.world.plant.truth()
-        duration_s = self.ticks * self.dt_s
-        estops = [e for e in self.events if e["event"] == "estop"]
+        dx, dy = pose.x_m - tr.x, pose.y_m - tr.y
+        t_start = next((float(e["t"]) for e in self.events if e["event"] == "mission_start"), None)
+        simulated_s = self.ticks * self.dt_s
+        stats = {"ipc1": self.ipc1_link.stats.to_dict(), "ipc2": self.ipc2_link.stats.to_dict()}
         return RunSummary(
             completed=completed,
-            exit_reason=reason,
-            exit_code=EXIT_DONE if completed else EXIT_FAILED,
-            virtual=True,
-            duration_s=duration_s,
-            wall_s=wall_s,
-            speedup=duration_s / wall_s if wall_s > 0 else math.inf,
-            odometer_pose=_pose_dict(pose.x_m, pose.y_m, pose.heading_rad),
-            true_pose=_pose_dict(tr.x, tr.y, tr.heading),
-            pose_error={
-                "position_m": math.hypot(pose.x_m - tr.x, pose.y_m - tr.y),
+            result=reason,
+            task_file=str(c.mission.mission.source if c.mission.mission else ""),
+            duration_s=None if t_start is None else self.clock.now() - t_start,
+            odometer=_pose_dict(pose.x_m, pose.y_m, pose.heading_rad),
+            truth=_pose_dict(tr.x, tr.y, tr.heading),
+            difference={
+                "x_m": dx,
+                "y_m": dy,
+                "distance_m": math.hypot(dx, dy),
                 "heading_rad": wrap_angle(pose.heading_rad - tr.heading),
             },
             distance_m=c.odometer.distance_m,
-            pauses=sum(1 for e in self.events if e["event"] == "pause"),
-            replans=sum(1 for e in self.events if e["event"] == "replan"),
-            estops=len(estops),
-            link=self.ipc1_link.stats.to_dict(),
-            link_ipc2=self.ipc2_link.stats.to_dict(),
-            mission=status,
+            pauses=kinds.count("pause"),
+            replans=max(kinds.count("replan"), c.mission.replans),
+            estops=kinds.count("estop"),
+            link={
+                role: {k: s[k] for k in ("state", *LINK_KEYS) if k in s}
+                for role, s in sorted(stats.items())
+            },
+            simulated_s=simulated_s,
+            wall_s=wall_s,
+            speedup=simulated_s / wall_s if wall_s > 0 else math.inf,
             seed=self.seed,
             faults="" if self.faults == LinkFaults() else self.faults.text(),
+            exit_code=EXIT_DONE if completed else EXIT_FAILED,
             events=list(self.events),
         )
 
@@ -484,7 +497,7 @@ def run_virtual(
     world: World,
     mission: Mission | Path | str,
     *,
-    seed: int = 0,
+    seed: int | None = None,
     faults: LinkFaults | str | None = None,
     record: str | Path | None = None,
     timeout_s: float = DEFAULT_TIMEOUT_S,
@@ -522,6 +535,41 @@ def run_virtual(
             recorder.stop()
             recorder.wait_closed(60.0)
     if recorder is not None:
-        summary.recording = str(record)
+        summary.record = str(record)
         summary.recording_dropped = recorder.dropped
     return summary
+
+
+def run_cli(args: Any, robot: Robot, faults: LinkFaults | None) -> int:
+    """`omnilab run TASKFILE --virtual`: the same options, summary, files and exit codes as the
+    real run (commands/run.py), with --timeout in simulated seconds; exit 0 done, RunFailed (1)
+    otherwise. The summary table gets one more line: the speed-up over real time."""
+    from omnilab.commands.run import print_summary
+    from omnilab.errors import RunFailed
+    from sim.worldfile import load_world
+
+    world = load_world(args.world)
+    run_dir = Path(args.run_dir or Path("runs") / time.strftime("run-%Y%m%d-%H%M%S")).resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    record = Path(args.record).resolve() if args.record else None
+    summary = run_virtual(
+        robot,
+        world,
+        Path(args.taskfile).resolve(),
+        seed=args.seed,
+        faults=faults,
+        record=record,
+        timeout_s=args.timeout,
+        metadata={"source": "omnilab run --virtual", "task": str(args.taskfile)},
+    )
+    summary.run_dir = str(run_dir)
+    data = summary.to_dict()
+    (run_dir / "summary.json").write_text(json.dumps(data, indent=2) + "\n")
+    print_summary(data)
+    print(
+        f"virtual clock: {summary.simulated_s:.2f} s simulated in {summary.wall_s:.2f} s wall, "
+        f"{summary.speedup:.1f}x real time (seed {summary.seed})"
+    )
+    if not summary.completed:
+        raise RunFailed(summary.result)
+    return 0

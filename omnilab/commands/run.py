@@ -87,6 +87,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--run-dir", metavar="DIR", default=None, help="logs folder (default runs/run-<time>/)"
     )
+    parser.add_argument(
+        "--virtual",
+        action="store_true",
+        help="all three hosts in this process on the virtual clock: deterministic, faster "
+        "than real time; --timeout in simulated seconds (omnilab/virtual.py)",
+    )
 
 
 # -- checking the input (exit 2) ----------------------------------------------------------------
@@ -478,6 +484,10 @@ def print_summary(summary: dict[str, Any]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     robot, _mission, faults = _check_inputs(args)
+    if args.virtual:
+        from omnilab.virtual import run_cli
+
+        return run_cli(args, robot, faults)
     run_dir = Path(args.run_dir or Path("runs") / time.strftime("run-%Y%m%d-%H%M%S")).resolve()
     record = Path(args.record).resolve() if args.record else None
     state = Run(args, robot, run_dir)
