@@ -385,3 +385,59 @@ def test_json_schemas_are_valid_json_with_titles(synth: Synth) -> None:
         assert json.loads(schema.data)["title"] == schema.name
     for channel in summary.channels.values():
         assert channel.message_encoding == "json"
+
+
+def test_ipc1_taps_record_odometry_plan_wheels_and_scans(tmp_path: Path) -> None:
+    # A duck-typed controller: the taps read its bases, they never drive it.
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from ipc1_control.bases import SonarReading
+    from omnilab.recording import PRIO_RECORD, Ipc1Taps
+
+    limits = MotionLimits(0.4, 0.5, math.radians(60), math.radians(120))
+    plan = LinePlan(Pose2D(0.0, 0.0, 0.0), (1.0, 0.0), 0.0, 0.0, limits, PERIOD_S)
+    interp = SimpleNamespace(plan=plan, k=37, done=False)
+    wheels = SimpleNamespace(
+        target_rad=np.array([1.0, 2.0, 3.0]),
+        position_rad=np.array([0.9, 2.1, 3.0]),
+        velocity_rad_s=np.zeros(3),
+        duty=np.array([0.1, -0.1, 0.0]),
+    )
+    seen: list[Any] = []
+    endpoint = SimpleNamespace(on_message=seen.append)
+    readings = (SonarReading(1.25, True, 5.0, 9), SonarReading(math.inf, False, 5.0, 9))
+    c = SimpleNamespace(
+        system=SimpleNamespace(pose=Pose2D(0.3, -0.1, 0.2), wheels=wheels),
+        interpolator=interp,
+        sensor=SimpleNamespace(readings=readings),
+        endpoint=endpoint,
+    )
+    tasks: list[tuple[str, float, int]] = []
+    sched = SimpleNamespace(
+        add_periodic=lambda name, period, fn, priority: tasks.append((name, period, priority))
+    )
+    rec = Recorder(flush_period_s=0.01, foxglove=False)
+    taps = Ipc1Taps(c, rec, now=lambda: 5.5)
+    taps.install(sched, PERIOD_S)
+    assert tasks == [("record", PERIOD_S, PRIO_RECORD)]
+    taps.period_task(SimpleNamespace(t=5.0))  # not recording: nothing queued, no error
+    path = tmp_path / "taps.mcap"
+    rec.start(path)
+    taps.period_task(SimpleNamespace(t=5.0))
+    scan = SimpleNamespace(scan_id=9)
+    endpoint.on_message(scan)  # the controller's own handler still runs first
+    assert seen == [scan]
+    assert rec.close(5.0)
+    data = load_recording(path)
+    assert data["/odometry"] == [{"t": 5.0, "x": 0.3, "y": -0.1, "heading": 0.2}]
+    expected = plan.pose_at(37)
+    assert data["/plan"] == [
+        {"t": 5.0, "x": expected.x_m, "y": expected.y_m, "heading": expected.heading_rad}
+    ]
+    assert data["/wheels"][0]["target_rad"] == [1.0, 2.0, 3.0]
+    assert data["/wheels"][0]["position_rad"] == [0.9, 2.1, 3.0]
+    assert data["/sonar"] == [
+        {"t": 5.5, "scan_id": 9, "ranges_m": [1.25, None], "valid": [True, False]}
+    ]
