@@ -130,6 +130,10 @@ def run_ipc1(
             recorder=recorder,
         )
         controller.install(sched)
+        if recorder is not None:  # the 10 ms channels and each scan (docs/RECORDING.md)
+            from omnilab.recording import Ipc1Taps
+
+            Ipc1Taps(controller, recorder, clock.now).install(sched, robot.rates.mission_period_s)
 
         def on_cmd(query: zenoh.Query) -> None:
             payload = query.payload.to_bytes() if query.payload is not None else b""

@@ -18,6 +18,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     robot = load_robot(args.robot, args.overrides)
     from ipc1_control.host import run_ipc1
+    from omnilab.recording import Recorder
 
-    run_ipc1(robot, duration_s=args.duration)
+    recorder = Recorder(metadata={"source": "omnilab ipc1", "robot": robot.name})
+    try:
+        run_ipc1(robot, duration_s=args.duration, recorder=recorder)
+    finally:
+        recorder.close(10.0)  # a recording still open at exit is finished, never left torn
     return 0
