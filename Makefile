@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/omnilab plan examples/figure8.task --plot figure8.png
+	$(BIN)/omnilab up
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
