@@ -204,9 +204,9 @@ def test_faulty_line_completes_counts_errors_and_stores_only_what_was_sent(
             if sent.get(msg.scan_id) != msg:
                 mismatched.append(f"scan {msg.scan_id}: {msg} vs {sent.get(msg.scan_id)}")
             for i, r in enumerate(run.controller.sensor.readings):
-                if (msg.valid_mask >> i) & 1 and r.valid:
-                    if abs(r.range_m - msg.ranges_mm[i] / 1000) > 1e-9:
-                        mismatched.append(f"sensor {i}: base {r.range_m} vs scan {msg}")
+                stored = (msg.valid_mask >> i) & 1 and r.valid
+                if stored and abs(r.range_m - msg.ranges_mm[i] / 1000) > 1e-9:
+                    mismatched.append(f"sensor {i}: base {r.range_m} vs scan {msg}")
 
     run.ipc1_link.on_message = spy_rx
     run.boot()
