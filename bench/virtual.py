@@ -1,0 +1,150 @@
+"""Benchmark the virtual-clock run: speed-up over real time of the whole stack, and where it goes.
+
+    .venv/bin/python -m bench.virtual [--quick] [--json FILE] [--profile]
+
+Runs a mission (examples/square.task; --quick: a 1 m line) through `omnilab.virtual` twice:
+once as `omnilab run --virtual` does (the honest figure: simulated seconds per wall second and
+per CPU second of this process, which a loaded machine does not distort), and once with every
+task of every host wrapped in a timer, for the cost per simulated millisecond of each task next
+to the budget the 20x target leaves (1 ms / 20 = 50 us for all of them together). --profile
+adds the top functions from cProfile.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import json
+import os
+import pstats
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from omnilab.robot import load_robot
+from omnilab.runtime import Scheduler, Tick
+from omnilab.virtual import VirtualRun
+from sim.worldfile import World
+
+REPO = Path(__file__).resolve().parent.parent
+TARGET_SPEEDUP = 20.0  # issue 8: at least 20x real time on this 2-core machine
+QUICK_MISSION = "speed 0.3\naccel 0.5\nline by 1 0\n"
+
+
+def _build(mission: str | Path) -> VirtualRun:
+    run = VirtualRun(load_robot(), World(name="bench"), seed=1)
+    run.boot()
+    run.start_mission(mission)
+    return run
+
+
+def speedup(mission: str | Path) -> dict[str, float]:
+    run = _build(mission)
+    cpu0, wall0, ticks0 = time.process_time(), time.perf_counter(), run.ticks
+    summary = run.run(timeout_s=120.0)
+    wall = time.perf_counter() - wall0
+    cpu = time.process_time() - cpu0
+    sim = (run.ticks - ticks0) * run.dt_s
+    return {
+        "completed": float(summary.completed),
+        "simulated_s": sim,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "speedup_wall": sim / wall,
+        "speedup_cpu": sim / cpu,
+        "us_per_ms_wall": wall / (run.ticks - ticks0) * 1e6,
+    }
+
+
+def _timed(fn: Callable[[Tick], None], acc: list[float]) -> Callable[[Tick], None]:
+    def wrapper(tick: Tick) -> None:
+        t0 = time.perf_counter()
+        fn(tick)
+        acc[0] += time.perf_counter() - t0
+
+    return wrapper
+
+
+def breakdown(mission: str | Path) -> dict[str, Any]:
+    """Each task's cost per simulated millisecond [us] (wrapping adds ~0.2 us per task run)."""
+    run = _build(mission)
+    hosts: dict[str, Scheduler] = {
+        "world": run.world_sched,
+        "ipc2": run.ipc2_sched,
+        "ipc1": run.ipc1_sched,
+        "observer": run.observer,
+    }
+    acc: dict[str, list[float]] = {}
+    for host, sched in hosts.items():
+        for task in sched._tasks:  # bench only: wrap each task's function in a timer
+            cell = acc.setdefault(f"{host}/{task.name}", [0.0])
+            task.fn = _timed(task.fn, cell)
+    ticks0 = run.ticks
+    wall0 = time.perf_counter()
+    run.run(timeout_s=120.0)
+    wall = time.perf_counter() - wall0
+    n = run.ticks - ticks0
+    per_task = {k: v[0] / n * 1e6 for k, v in sorted(acc.items(), key=lambda kv: -kv[1][0])}
+    in_tasks = sum(per_task.values())
+    return {
+        "ticks": n,
+        "us_per_ms_total": wall / n * 1e6,
+        "us_per_ms_in_tasks": in_tasks,
+        "us_per_ms_scheduling": wall / n * 1e6 - in_tasks,
+        "us_per_ms_per_task": {k: round(v, 2) for k, v in per_task.items()},
+        "budget_us_per_ms_at_target": 1000.0 / TARGET_SPEEDUP,
+    }
+
+
+def profile(mission: str | Path, top: int = 25) -> str:
+    run = _build(mission)
+    prof = cProfile.Profile()
+    prof.enable()
+    run.run(timeout_s=120.0)
+    prof.disable()
+    out = io.StringIO()
+    pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(top)
+    return out.getvalue()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="a 1 m line instead of the square")
+    ap.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    ap.add_argument("--profile", action="store_true", help="also print cProfile's top functions")
+    args = ap.parse_args()
+    mission: str | Path = QUICK_MISSION if args.quick else REPO / "examples" / "square.task"
+    load = os.getloadavg()[0]
+    s = speedup(mission)
+    b = breakdown(mission)
+    result = {
+        "mission": "1 m line" if args.quick else "examples/square.task",
+        "load_average_1min": load,
+        "speedup": s,
+        "target_speedup": TARGET_SPEEDUP,
+        "breakdown": b,
+    }
+    print(f"mission {result['mission']}, load average {load:.2f} on {os.cpu_count()} cores")
+    print(
+        f"speed-up {s['speedup_wall']:.1f}x wall, {s['speedup_cpu']:.1f}x per CPU second "
+        f"(target >= {TARGET_SPEEDUP:g}x): {s['simulated_s']:.2f} s simulated in "
+        f"{s['wall_s']:.2f} s wall, {s['cpu_s']:.2f} s CPU"
+    )
+    print(
+        f"cost per simulated ms: {b['us_per_ms_total']:.0f} us "
+        f"(budget at {TARGET_SPEEDUP:g}x: {b['budget_us_per_ms_at_target']:.0f} us), "
+        f"in tasks {b['us_per_ms_in_tasks']:.0f} us, scheduling {b['us_per_ms_scheduling']:.0f} us"
+    )
+    for name, us in b["us_per_ms_per_task"].items():
+        if us >= 0.5:
+            print(f"  {name:24s} {us:7.1f} us/ms")
+    if args.profile:
+        print(profile(mission))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
