@@ -85,7 +85,8 @@ def _ask(session: zenoh.Session, key: str, payload: bytes | str) -> dict[str, An
         if reply.ok is not None:
             result: dict[str, Any] = json.loads(reply.ok.payload.to_bytes())
             return result
-        return {"ok": False, "error": reply.err.payload.to_bytes().decode(errors="replace")}
+        err = reply.err.payload.to_bytes().decode(errors="replace") if reply.err else ""
+        return {"ok": False, "error": err}
     return None
 
 
