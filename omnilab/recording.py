@@ -224,13 +224,13 @@ class ChannelSpec:
 # The channels a writer hands records to (`write(name, t, record)`), by name.
 CHANNELS: dict[str, ChannelSpec] = {
     "report": ChannelSpec("/report", REPORT, "200 ms", "IPC-1 report task"),
-    "odometry": ChannelSpec("/odometry", POSE2D, "10 ms", "IPC-1 mission task"),
-    "plan": ChannelSpec("/plan", POSE2D, "10 ms while a plan runs", "IPC-1 mission task"),
+    "odometry": ChannelSpec("/odometry", POSE2D, "10 ms", "IPC-1 taps"),
+    "plan": ChannelSpec("/plan", POSE2D, "10 ms while a plan runs", "IPC-1 taps"),
     "truth": ChannelSpec("/truth", POSE2D, "sim/truth rate", "world (recorded by omnilab run)"),
     "sonar": ChannelSpec("/sonar", SONAR, "each scan", "IPC-1 sensor receive"),
     "link": ChannelSpec("/link", LINK, "200 ms (with each report)", "derived from /report"),
     "events": ChannelSpec("/events", EVENT, "as they happen", "IPC-1 events"),
-    "wheels": ChannelSpec("/wheels", WHEELS, "10 ms (optional)", "IPC-1 mission task"),
+    "wheels": ChannelSpec("/wheels", WHEELS, "10 ms", "IPC-1 taps"),
     "world": ChannelSpec("/world", WORLD, "at start", "world (recorded by omnilab run)"),
 }
 # Mirror channels for Foxglove Studio, derived by the writer thread.
@@ -682,7 +682,8 @@ class Ipc1Taps:
     """IPC-1's 10 ms channels and its scans, read from the Controller's bases into a Recorder.
 
     `period_task` (a 10 ms scheduler task, after the executive's): /odometry from the system
-    base, /plan from the active plan at the period just interpolated, /wheels from the servo's
+    base, /plan from the active plan at the period just interpolated (each period once, the
+    plan's last one included, nothing while no plan moves on), /wheels from the servo's
     wheel state. Each SONAR_SCAN the endpoint hands on: /sonar as the sensor base holds it after
     the controller stored it. The controller is duck-typed (no ipc1_control import here): the
     attributes used are `system.pose`, `system.wheels`, `interpolator`, `sensor.readings`, and
@@ -693,6 +694,7 @@ class Ipc1Taps:
         self.c = controller
         self.recorder = recorder
         self.now = now
+        self._last_step: tuple[int, int] = (0, -1)
 
     def install(self, scheduler: Any, period_s: float) -> None:
         scheduler.add_periodic("record", period_s, self.period_task, priority=PRIO_RECORD)
@@ -718,7 +720,9 @@ class Ipc1Taps:
         pose = c.system.pose
         rec.write("odometry", t, pose_record(t, pose.x_m, pose.y_m, pose.heading_rad))
         interp = c.interpolator
-        if interp.plan is not None and not interp.done:
+        step = (id(interp.plan), interp.k)
+        if interp.plan is not None and step != self._last_step:  # each period once, the end too
+            self._last_step = step
             p = interp.plan.pose_at(interp.k)
             rec.write("plan", t, pose_record(t, p.x_m, p.y_m, p.heading_rad))
         w = c.system.wheels

@@ -81,8 +81,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--start-timeout",
         metavar="S",
         type=float,
-        default=30.0,
-        help="wait this long for the processes to come up (default 30)",
+        default=60.0,
+        help="wait this long for the processes to come up (default 60: a loaded machine is slow "
+        "to import and connect)",
     )
     parser.add_argument(
         "--run-dir", metavar="DIR", default=None, help="logs folder (default runs/run-<time>/)"
