@@ -58,6 +58,7 @@ from link.line import memory_line
 from omnilab.commands.run import LINK_KEYS
 from omnilab.errors import UsageError
 from omnilab.geometry import Pose2D, wrap_angle
+from omnilab.recording import Recorder
 from omnilab.robot import Robot
 from omnilab.runtime import Scheduler, Tick, VirtualClock
 from sim.process import WorldCore
@@ -69,6 +70,13 @@ DEFAULT_TIMEOUT_S = 300.0  # simulated seconds before a run that has not finishe
 EXIT_DONE = 0
 EXIT_FAILED = 1
 FAIL_EVENTS = ("task_failed", "mission_aborted", "estop")  # as commands/run.py
+
+
+def new_recorder(metadata: dict[str, str]) -> Recorder:
+    """IPC-1's recorder for a virtual run. Its writer thread must never drop a record (that
+    would make the file depend on the machine's speed), and a virtual run outpaces it, so the
+    queue is unbounded: memory is what a long recorded run costs instead."""
+    return Recorder(metadata=metadata, max_queue=1 << 62)
 
 
 class MemoryDriveBus:
@@ -186,7 +194,7 @@ class VirtualRun:
         seed: int | None = None,
         faults: LinkFaults | str | None = None,
         scan_mode: str = "auto",
-        recorder: Any | None = None,
+        recorder: Recorder | None = None,
         set_start_pose: bool = True,
     ):
         if isinstance(faults, str):
@@ -202,6 +210,8 @@ class VirtualRun:
             )
         self.robot = robot
         self.world_file = world
+        if recorder is None:  # IPC-1 always has one, as its process does: record tasks work
+            recorder = new_recorder({"mode": "virtual", "seed": str(seed)})
         self.recorder = recorder
         self.clock = VirtualClock()
         self.dt_s = robot.rates.servo_period_s
@@ -266,8 +276,7 @@ class VirtualRun:
             recorder=recorder,
         )
         self.controller.install(self.ipc1_sched)
-        if recorder is not None:
-            self._record_scans()
+        self._record_scans()
 
         # -- the run's observer (what `omnilab run` records from outside the hosts) -------------
         self.observer = Scheduler(clock, robot.rates.servo_period_s, timer=timer)
@@ -417,7 +426,7 @@ class VirtualRun:
         while self.ticks < max_ticks:
             self.step()
             running = mission.running
-            started = started or running
+            started = started or mission.mission is not None
             if until is not None and until(self):
                 reason = "stopped by the caller"
                 break
@@ -510,33 +519,27 @@ def run_virtual(
     /truth, /world, the /link and Foxglove mirrors); the file's metadata carries the wall-clock
     facts (when, how long), everything else depends only on the inputs and `seed`.
     """
-    from omnilab.recording import Recorder
-
-    recorder: Recorder | None = None
-    if record is not None:
-        meta = {
-            "mode": "virtual",
-            "seed": str(seed),
-            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),  # wall clock
-            **(metadata or {}),
-        }
-        # The writer thread must never drop: a virtual run outpaces it, so its queue is unbounded.
-        recorder = Recorder(metadata=meta, max_queue=1 << 62)
+    meta = {
+        "mode": "virtual",
+        "seed": str(seed),
+        "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),  # wall clock
+        **(metadata or {}),
+    }
+    recorder = new_recorder(meta)
     run = VirtualRun(robot, world, seed=seed, faults=faults, scan_mode=scan_mode, recorder=recorder)
-    if recorder is not None and record is not None:
-        recorder.start(Path(record))
-        run.record_world()
-    run.boot()
-    run.start_mission(mission)
     try:
+        if record is not None:
+            recorder.start(Path(record))
+            run.record_world()
+        run.boot()
+        run.start_mission(mission)
         summary = run.run(timeout_s=timeout_s)
     finally:
-        if recorder is not None:
-            recorder.stop()
-            recorder.wait_closed(60.0)
-    if recorder is not None:
+        recorder.stop()  # also finishes a recording a task started and did not stop
+        recorder.wait_closed(60.0)
+    if record is not None:
         summary.record = str(record)
-        summary.recording_dropped = recorder.dropped
+    summary.recording_dropped = recorder.dropped
     return summary
 
 
