@@ -37,7 +37,7 @@ from omnilab.errors import UsageError
 PROFILE = ""  # no ROS profile: plain JSON channels
 LIBRARY = "omnilab"
 MAX_QUEUE = 200_000  # records buffered before `write` starts dropping (about 10 min at 10 ms x 3)
-BATCH = 64  # messages written between two GIL yields of the writer thread
+BATCH = 4  # records written between two GIL yields (~0.2 ms of holding it; bench.recording)
 
 # -- schemas ------------------------------------------------------------------------------------
 
@@ -390,7 +390,12 @@ def _scene(t_s: float, world: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def messages_for(
-    channel: str, t_s: float, record: Mapping[str, Any], *, foxglove: bool = True
+    channel: str,
+    t_s: float,
+    record: Mapping[str, Any],
+    *,
+    foxglove: bool = True,
+    pose_mirrors: bool = False,
 ) -> list[tuple[str, dict[str, Any]]]:
     """The (topic, message) pairs one handed-in record becomes (pure; the writer thread's job)."""
     name = channel_name(channel)
@@ -436,16 +441,17 @@ def messages_for(
                 },
             )
         )
-        out.append(
-            (
-                f"/{name}/pose",
-                {
-                    "timestamp": stamp(t_s),
-                    "frame_id": WORLD_FRAME,
-                    "pose": {"position": {"x": x, "y": y, "z": 0.0}, "orientation": q},
-                },
+        if pose_mirrors:
+            out.append(
+                (
+                    f"/{name}/pose",
+                    {
+                        "timestamp": stamp(t_s),
+                        "frame_id": WORLD_FRAME,
+                        "pose": {"position": {"x": x, "y": y, "z": 0.0}, "orientation": q},
+                    },
+                )
             )
-        )
     elif name == "world" and foxglove:
         out.append(("/scene", _scene(t_s, record)))
     return out
@@ -562,11 +568,13 @@ class Recorder:
         flush_period_s: float = 0.1,
         max_queue: int = MAX_QUEUE,
         foxglove: bool = True,
+        pose_mirrors: bool = False,
         metadata: Mapping[str, str] | None = None,
     ):
         self.flush_period_s = flush_period_s
         self.max_queue = max_queue
         self.foxglove = foxglove
+        self.pose_mirrors = pose_mirrors
         self.metadata = dict(metadata or {})
         self._queue: deque[tuple[str, float, Mapping[str, Any]]] = deque()
         self._active = False
@@ -638,7 +646,9 @@ class Recorder:
         while self._queue:
             channel, t_s, record = self._queue.popleft()
             try:
-                messages = messages_for(channel, t_s, record, foxglove=self.foxglove)
+                messages = messages_for(
+                    channel, t_s, record, foxglove=self.foxglove, pose_mirrors=self.pose_mirrors
+                )
                 for topic, msg in messages:
                     file.add(topic, t_s, msg)
                 self.written += len(messages)

@@ -155,9 +155,6 @@ def test_channels_and_schema_names(synth: Synth) -> None:
         "/world": ("omnilab.World", 1),
         # Foxglove mirrors: one transform per pose of each of the three pose channels.
         "/tf": ("foxglove.FrameTransform", 3 * n),
-        "/odometry/pose": ("foxglove.PoseInFrame", n),
-        "/plan/pose": ("foxglove.PoseInFrame", n),
-        "/truth/pose": ("foxglove.PoseInFrame", n),
         "/log": ("foxglove.Log", 4),
         "/scene": ("foxglove.SceneUpdate", 1),
     }
@@ -210,7 +207,9 @@ def test_events_sonar_link_fields(synth: Synth) -> None:
 
 def test_foxglove_transform_carries_the_heading_as_a_yaw_quaternion() -> None:
     # A rotation by h about +z is the unit quaternion (0, 0, sin(h/2), cos(h/2)).
-    msgs = dict(messages_for("truth", 2.5, pose_record(2.5, 1.0, 2.0, math.pi / 2)))
+    msgs = dict(
+        messages_for("truth", 2.5, pose_record(2.5, 1.0, 2.0, math.pi / 2), pose_mirrors=True)
+    )
     tf = msgs["/tf"]
     assert tf["timestamp"] == {"sec": 2, "nsec": 500_000_000}
     assert tf["parent_frame_id"] == "world" and tf["child_frame_id"] == "truth"
@@ -426,12 +425,16 @@ def test_ipc1_taps_record_odometry_plan_wheels_and_scans(tmp_path: Path) -> None
     path = tmp_path / "taps.mcap"
     rec.start(path)
     taps.period_task(SimpleNamespace(t=5.0))
+    taps.period_task(SimpleNamespace(t=5.01))  # the plan did not move on: no second /plan
     scan = SimpleNamespace(scan_id=9)
     endpoint.on_message(scan)  # the controller's own handler still runs first
     assert seen == [scan]
     assert rec.close(5.0)
     data = load_recording(path)
-    assert data["/odometry"] == [{"t": 5.0, "x": 0.3, "y": -0.1, "heading": 0.2}]
+    assert data["/odometry"] == [
+        {"t": 5.0, "x": 0.3, "y": -0.1, "heading": 0.2},
+        {"t": 5.01, "x": 0.3, "y": -0.1, "heading": 0.2},
+    ]
     expected = plan.pose_at(37)
     assert data["/plan"] == [
         {"t": 5.0, "x": expected.x_m, "y": expected.y_m, "heading": expected.heading_rad}
@@ -441,3 +444,19 @@ def test_ipc1_taps_record_odometry_plan_wheels_and_scans(tmp_path: Path) -> None
     assert data["/sonar"] == [
         {"t": 5.5, "scan_id": 9, "ranges_m": [1.25, None], "valid": [True, False]}
     ]
+
+
+def test_pose_mirrors_only_when_asked(tmp_path: Path) -> None:
+    # Off by default (they double the writer's work at 10 ms; /tf carries the same poses).
+    assert [t for t, _ in messages_for("odometry", 1.0, pose_record(1.0, 0, 0, 0))] == [
+        "/odometry",
+        "/tf",
+    ]
+    rec = Recorder(flush_period_s=0.01, pose_mirrors=True)
+    rec.start(tmp_path / "m.mcap")
+    for name in ("odometry", "plan", "truth"):
+        rec.write(name, 1.0, pose_record(1.0, 0.5, 0.0, 0.0))
+    assert rec.close(5.0)
+    channels = channels_of(tmp_path / "m.mcap")
+    for name in ("odometry", "plan", "truth"):
+        assert channels[f"/{name}/pose"] == ("foxglove.PoseInFrame", 1)
