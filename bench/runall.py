@@ -80,30 +80,22 @@ def rows(name: str, result: dict[str, Any]) -> Iterator[tuple[str, str, str, str
         yield name, "speed-up (wall)", f"{_fmt(s.get('speedup_wall'))}x", f"at least {target}x"
         yield name, "speed-up (CPU)", f"{_fmt(s.get('speedup_cpu'))}x", f"at least {target}x"
         return
-    # Other modules: every numeric figure that sits in a dict next to a `limit...` key.
+    # Other modules: one row per dict that holds a `limit...` key: its numbers, then the limit.
     for path, d in _dicts(result, name):
         limits = {k: v for k, v in d.items() if "limit" in k}
         if not limits:
             continue
-        limit_text = ", ".join(f"{k}={_fmt(v)}" for k, v in limits.items())
+        values: list[str] = []
         for k, v in d.items():
-            if "limit" in k or k in ("n",):
+            if "limit" in k or isinstance(v, bool):
                 continue
-            if isinstance(v, bool) or not isinstance(v, (int, float, dict)):
-                continue
-            if isinstance(v, dict):
-                if {"p50", "p99"} <= v.keys():
-                    value = f"p50 {_fmt(v['p50'])} p99 {_fmt(v['p99'])} max {_fmt(v.get('max'))}"
-                else:
-                    continue
-            else:
-                value = _fmt(v)
-            yield (
-                path.split(".", 1)[0],
-                f"{path.split('.', 1)[-1]}.{k}".lstrip("."),
-                value,
-                limit_text,
-            )
+            if isinstance(v, (int, float)):
+                values.append(f"{k}={_fmt(v)}")
+            elif isinstance(v, dict) and {"p50", "p99"} <= v.keys():
+                values.append(f"{k}: p50 {_fmt(v['p50'])} p99 {_fmt(v['p99'])}")
+        limit_text = "; ".join(f"{k}={_fmt(v)}" for k, v in limits.items())
+        label = path.split(".", 1)[1] if "." in path else path
+        yield name, label, ", ".join(values[:5]), limit_text
 
 
 def _dicts(obj: Any, path: str) -> Iterator[tuple[str, dict[str, Any]]]:
