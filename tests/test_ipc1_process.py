@@ -3,39 +3,17 @@
 from __future__ import annotations
 
 import json
-import socket
-import threading
 import time
 from typing import Any
 
 import zenoh
+from integration.harness import TruthLog, listening
 
 from ipc1_control.client import Ipc1Client
-from link.bus import decode_truth
 from link.keys import Keys
 from link.session import open_session
 from omnilab.launcher import ProcessGroup, wait_for
 from omnilab.robot import Robot
-
-
-def listening(endpoint: str) -> bool:
-    """Whether a process listens on `tcp/HOST:PORT` yet."""
-    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
-    with socket.socket() as sock:
-        sock.settimeout(0.2)
-        return sock.connect_ex((host, int(port))) == 0
-
-
-class Truth:
-    def __init__(self, session: zenoh.Session, keys: Keys) -> None:
-        self.latest: Any = None
-        self._lock = threading.Lock()
-
-        def on_truth(sample: zenoh.Sample) -> None:
-            with self._lock:
-                self.latest = decode_truth(sample.payload.to_bytes())
-
-        self.sub = session.declare_subscriber(keys.sim_truth, on_truth)
 
 
 def test_jog_over_ipc1_cmd_moves_the_robot_in_the_world(
@@ -53,7 +31,7 @@ def test_jog_over_ipc1_cmd_moves_the_robot_in_the_world(
     )
     with open_session(net_robot.network, "console") as session:
         client = Ipc1Client(session, keys)
-        truth = Truth(session, keys)
+        truth = TruthLog(session, keys)
         try:
             # IPC-1 reports every 200 ms once it runs, and sees the world's drive states.
             assert wait_for(
@@ -64,7 +42,7 @@ def test_jog_over_ipc1_cmd_moves_the_robot_in_the_world(
                 ),
                 timeout_s=30.0,
             ), f"{client.status()}\nsim:\n{sim.tail()}\nipc1:\n{ipc1.tail()}"
-            x0 = truth.latest.x
+            x0 = truth.now.x
             refused = client.command("fly")
             assert refused["ok"] is False and "unknown command 'fly'" in refused["reason"]
             assert client.speed(0.3)["ok"]
@@ -78,9 +56,9 @@ def test_jog_over_ipc1_cmd_moves_the_robot_in_the_world(
             assert moving is not None and moving["mode"] == "jog"
             # Released: the deadman stops it; then it must have moved forward by ground truth.
             assert wait_for(lambda: (client.status() or {}).get("mode") == "idle", timeout_s=5.0)
-            moved = truth.latest.x - x0
+            moved = truth.now.x - x0
             assert moved > 0.2, f"moved only {moved:.3f} m\n{ipc1.tail()}"
-            assert abs(truth.latest.y) < 0.05
+            assert abs(truth.now.y) < 0.05
             # The odometer saw the same motion (within slip and one report period of lag).
             pose = (client.status() or {})["pose"]
             assert abs(pose["x"] - moved) < 0.05, json.dumps(pose)
@@ -120,7 +98,7 @@ def test_mission_with_ipc2_and_the_serial_line_pauses_for_a_box_and_completes(
     ), logs()
     with open_session(net, "console") as session:
         client = Ipc1Client(session, keys)
-        truth = Truth(session, keys)
+        truth = TruthLog(session, keys)
         try:
             # The line is up and IPC-2's scans reach IPC-1's sensor base (fresh readings).
             def sonar_fresh() -> bool:
@@ -158,14 +136,14 @@ def test_mission_with_ipc2_and_the_serial_line_pauses_for_a_box_and_completes(
                 f"{list(client.events)}\n{logs()}"
             )
             time.sleep(0.5)
-            x_stop = truth.latest.x
+            x_stop = truth.now.x
             # Stopped short of the box: chassis front (x + 0.25 m) before the face at 1.05 m.
             assert x_stop + net_robot.body.radius_m < 1.05 - 0.03
             edit(session, keys, {"op": "remove", "id": "b"})
             assert wait_for(lambda: event("mission_done"), 20.0), f"{list(client.events)}"
             assert event("replan")
             time.sleep(0.5)
-            assert abs(truth.latest.x - 1.5) < 0.02 and abs(truth.latest.y) < 0.02
+            assert abs(truth.now.x - 1.5) < 0.02 and abs(truth.now.y) < 0.02
         finally:
             truth.sub.undeclare()
             client.close()

@@ -63,6 +63,13 @@ class TruthLog:
 
         self.sub = session.declare_subscriber(keys.sim_truth, on_truth)
 
+    @property
+    def now(self) -> Truth:
+        """The latest sample; fails clearly if none has arrived yet."""
+        latest = self.latest
+        assert latest is not None, "no sim/truth received yet"
+        return latest
+
     def since(self, mono_s: float) -> list[tuple[float, Truth]]:
         with self._lock:
             return [(m, t) for m, t in self.samples if m >= mono_s]
