@@ -74,7 +74,6 @@ def breakdown(mission: str | Path) -> dict[str, Any]:
         "world": run.world_sched,
         "ipc2": run.ipc2_sched,
         "ipc1": run.ipc1_sched,
-        "observer": run.observer,
     }
     acc: dict[str, list[float]] = {}
     for host, sched in hosts.items():

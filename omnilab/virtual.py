@@ -278,9 +278,9 @@ class VirtualRun:
         self.controller.install(self.ipc1_sched)
         self._record_scans()
 
-        # -- the run's observer (what `omnilab run` records from outside the hosts) -------------
-        self.observer = Scheduler(clock, robot.rates.servo_period_s, timer=timer)
-        self.observer.add_periodic("record", RECORD_PERIOD_S, self._record_task, priority=0)
+        # The run's observer (what `omnilab run` records from outside the hosts): called from
+        # `step` every RECORD_PERIOD_S while recording; no scheduler of its own, it costs a tick.
+        self._record_every = robot.rates.ticks(RECORD_PERIOD_S)
 
         for ep in (self.ipc1_link, self.ipc2_link):
             ep.set_faults(self.faults)  # applied at the first tick: cut times count from t = 0
@@ -321,11 +321,8 @@ class VirtualRun:
 
         self.ipc1_link.on_message = on_message
 
-    def _record_task(self, tick: Tick) -> None:
+    def _record_poses(self, t: float) -> None:
         rec = self.recorder
-        if rec is None or not rec.active:
-            return
-        t = tick.t
         pose = self.controller.system.pose
         rec.write(
             "odometry", t, {"t": t, "x": pose.x_m, "y": pose.y_m, "heading": pose.heading_rad}
@@ -404,7 +401,8 @@ class VirtualRun:
         self.world_sched.step()  # moves the clock to this tick's deadline
         self.ipc2_sched.step()
         self.ipc1_sched.step()
-        self.observer.step()
+        if self.ticks % self._record_every == 0 and self.recorder.active:
+            self._record_poses(self.clock.now())
         self.ticks += 1
 
     @property
