@@ -157,6 +157,21 @@ def test_timeout_fails_with_exit_1_and_stops_everything(tmp_path: Path) -> None:
     assert summary["completed"] is False and summary["result"].startswith("timeout")
 
 
+@pytest.mark.timeout(90)
+def test_driving_into_a_wall_is_an_estop_and_exit_1(tmp_path: Path) -> None:
+    # The empty room's walls are at x = +-4 m (omnilab/worlds/empty.toml); a 6 m line from the
+    # origin meets the wall after about 3.75 m (robot radius 0.25 m): the wheels stall against
+    # it, the following error grows, and the overload check must trip the e-stop (stopdist 0:
+    # the sonar stop would otherwise pause the robot in front of the wall, as it should).
+    task = tmp_path / "wall.task"
+    task.write_text("stopdist 0\nspeed 0.5\naccel 1\nline by 6 0\n")  # no sonar stop
+    done, summary, _ = omnilab_run(tmp_path, str(task), "--timeout", "40")
+    assert done.returncode == 1, done.stderr
+    assert summary["result"].startswith("estop"), summary["result"]
+    assert summary["estops"] == 1
+    assert 3.3 < summary["truth"]["x"] < 3.9  # stopped at the wall, not through it
+
+
 @pytest.mark.timeout(60)
 def test_sigkill_of_the_runner_leaves_no_process(tmp_path: Path) -> None:
     task = tmp_path / "long.task"
@@ -193,3 +208,7 @@ def test_bad_inputs_are_exit_2_before_anything_starts(
     capsys.readouterr()
     assert main(["run", str(EXAMPLE), "--timeout", "0"]) == 2
     assert "--timeout" in capsys.readouterr().err
+    # A task file that records itself and --record would want two recordings from IPC-1.
+    selfrec = REPO / "examples" / "sensors_and_record.task"
+    assert main(["run", str(selfrec), "--record", str(tmp_path / "x.mcap")]) == 2
+    assert f"{selfrec}:3: record start" in capsys.readouterr().err

@@ -40,7 +40,7 @@ from omnilab.errors import RunFailed, UsageError
 
 ORDER = ("world", "ipc2", "ipc1")
 COMMAND = {"world": "sim", "ipc2": "ipc2", "ipc1": "ipc1"}
-FAIL_EVENTS = ("task_failed", "mission_aborted", "estop")
+FAIL_EVENTS = ("estop", "task_failed", "mission_aborted")  # most telling first
 RECORD_TRUTH_PERIOD_S = 0.01
 LINK_KEYS = (
     "frames_good",
@@ -136,9 +136,17 @@ def _check_inputs(args: argparse.Namespace) -> tuple[Any, Any, Any]:
                 else replace(faults.down, seed=args.seed + 1),
             )
     if args.record:
+        from ipc1_control.tasks.builtin import RecordStart
+
         target = Path(args.record)
         if target.exists() and target.is_dir():
             raise UsageError(f"--record {target}: is a directory")
+        own = next((t for t in mission.walk() if isinstance(t, RecordStart)), None)
+        if own is not None:  # IPC-1 records one file at a time: the task would fail mid-run
+            raise UsageError(
+                f"--record: the task file records itself ({own.source}:{own.line}: "
+                f"{own.statement}); drop --record or the record tasks"
+            )
     return robot, mission, faults
 
 
@@ -369,11 +377,13 @@ def wait_mission(run: Run, timeout_s: float) -> tuple[bool, str, dict[str, Any]]
         with run._lock:
             new = run.events[seen:]
             seen = len(run.events)
-        for event in new:
+        for i, event in enumerate(new):
             kind = event.get("event")
             if kind == "mission_done":
                 return True, "mission completed", _final_report(run, event)
             if kind in FAIL_EVENTS:
+                event = _worst_failure(run, seen - len(new) + i)
+                kind = event.get("event")
                 why = event.get("message") or event.get("reason") or kind
                 return False, f"{kind}: {why}", _final_report(run, event)
         report = run.client.status() or {}
@@ -384,6 +394,18 @@ def wait_mission(run: Run, timeout_s: float) -> tuple[bool, str, dict[str, Any]]
         if time.monotonic() > deadline:
             return False, f"timeout: the mission did not end within {timeout_s:g} s", report
         time.sleep(0.05)
+
+
+def _worst_failure(run: Run, first: int, settle_s: float = 0.3) -> dict[str, Any]:
+    """The failure to report, from the events after index `first` within `settle_s`.
+
+    An e-stop aborts the mission first and then announces itself (executive.trigger_estop), so
+    the first failing event is not the cause: e-stop wins over task_failed over mission_aborted.
+    """
+    time.sleep(settle_s)
+    with run._lock:
+        tail = [e for e in run.events[first:] if e.get("event") in FAIL_EVENTS]
+    return min(tail, key=lambda e: FAIL_EVENTS.index(str(e.get("event"))))
 
 
 def _final_report(run: Run, event: dict[str, Any]) -> dict[str, Any]:
