@@ -20,7 +20,10 @@ pytestmark = pytest.mark.integration
 
 MISSION = "pose 0 0 0\nspeed 0.3\nline by 2.5 0\n"
 END_X_M = 2.5
-POS_TOL_M = 0.03  # one line by odometer: slip of a few mm, the in-position band 2.5 mm
+# One line by odometer: on a quiet machine a few mm (roller slip, the 2.5 mm in-position band);
+# each fault adds a braking stop at the plan's deceleration and a restart, and a loaded machine
+# makes the servo catch up harder, so slip of 1-2 % of the 2.5 m was seen: 5 cm.
+POS_TOL_M = 0.05
 DOWN_WITHIN_S = 0.5  # the bound for a cut line and a killed IPC-2
 WALL_M = 4.0  # inner faces of the empty room
 
