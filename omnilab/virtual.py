@@ -23,8 +23,9 @@ Order within each virtual millisecond (all three schedulers tick at t = k * 1 ms
 3. IPC-1: kinematics, servo (reads the state from step 1, sends duties that the world applies
    in step 1 of the next millisecond), sensor receive (bytes IPC-2 put on the line in step 2),
    commands, mission, report;
-4. the run's own observer (what `omnilab run` does from outside): odometry/plan recording every
-   10 ms and the end-of-run check.
+4. the run's own observer (what `omnilab run` does from outside): /truth into the recording
+   every 10 ms and the end-of-run check. IPC-1's /odometry, /plan, /wheels and /sonar come from
+   the same `Ipc1Taps` its host installs.
 
 So the drive loop has one tick of latency (state -> duties in the same millisecond as a real
 IPC-1 ticking just after the world, duties -> plant at the next world tick), IPC-2 -> IPC-1
@@ -53,12 +54,11 @@ from ipc2_sonar.core import DirectPinger, SonarCore
 from link.bus import BusError, DriveCommand, DriveState, decode_drive_state, encode_drive_command
 from link.endpoint import SerialEndpoint
 from link.faults import LinkFaults, parse_link_faults
-from link.frames import Message, SonarScan
 from link.line import memory_line
 from omnilab.commands.run import LINK_KEYS
 from omnilab.errors import UsageError
 from omnilab.geometry import Pose2D, wrap_angle
-from omnilab.recording import Recorder
+from omnilab.recording import Ipc1Taps, Recorder
 from omnilab.robot import Robot
 from omnilab.runtime import Scheduler, Tick, VirtualClock
 from sim.process import WorldCore
@@ -276,7 +276,10 @@ class VirtualRun:
             recorder=recorder,
         )
         self.controller.install(self.ipc1_sched)
-        self._record_scans()
+        # The 10 ms channels and each scan, exactly as ipc1_control/host.py installs them.
+        Ipc1Taps(self.controller, recorder, clock.now).install(
+            self.ipc1_sched, robot.rates.mission_period_s
+        )
 
         # The run's observer (what `omnilab run` records from outside the hosts): called from
         # `step` every RECORD_PERIOD_S while recording; no scheduler of its own, it costs a tick.
@@ -294,43 +297,9 @@ class VirtualRun:
         self._replies: list[dict[str, Any]] = []
 
     # -- recording ------------------------------------------------------------------------------
-    def _record_scans(self) -> None:
-        """Each scan IPC-1 stores goes to /sonar as it is in the sensor base after storing."""
-        c = self.controller
-        handler = self.ipc1_link.on_message
+    def _record_truth(self, t: float) -> None:
+        """/truth every 10 ms, as `omnilab run --record` takes it from `sim/truth`."""
         rec = self.recorder
-
-        def on_message(message: Message) -> None:
-            if handler is not None:
-                handler(message)
-            if isinstance(message, SonarScan) and rec is not None and rec.active:
-                t = self.clock.now()
-                readings = c.sensor.readings
-                rec.write(
-                    "sonar",
-                    t,
-                    {
-                        "t": t,
-                        "scan_id": message.scan_id,
-                        "ranges_m": [
-                            r.range_m if math.isfinite(r.range_m) else None for r in readings
-                        ],
-                        "valid": [bool(r.valid) for r in readings],
-                    },
-                )
-
-        self.ipc1_link.on_message = on_message
-
-    def _record_poses(self, t: float) -> None:
-        rec = self.recorder
-        pose = self.controller.system.pose
-        rec.write(
-            "odometry", t, {"t": t, "x": pose.x_m, "y": pose.y_m, "heading": pose.heading_rad}
-        )
-        interp = self.controller.interpolator
-        if interp.plan is not None and not interp.done:
-            p = interp.plan.pose_at(interp.k)
-            rec.write("plan", t, {"t": t, "x": p.x_m, "y": p.y_m, "heading": p.heading_rad})
         tr = self.world.plant.truth()
         rec.write(
             "truth",
@@ -402,7 +371,7 @@ class VirtualRun:
         self.ipc2_sched.step()
         self.ipc1_sched.step()
         if self.ticks % self._record_every == 0 and self.recorder.active:
-            self._record_poses(self.clock.now())
+            self._record_truth(self.clock.now())
         self.ticks += 1
 
     @property
