@@ -128,7 +128,8 @@ def print_table(results: dict[str, dict[str, Any]]) -> None:
     for name, result in results.items():
         for row in rows(name, result):
             table.add_row(*row)
-    Console().print(table)
+    # A pipe or a file gets a wide table; a terminal its own width.
+    Console(width=None if sys.stdout.isatty() else 160).print(table)
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "python -m bench") -> int:

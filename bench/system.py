@@ -25,6 +25,7 @@ import io
 import itertools
 import json
 import math
+import os
 import tempfile
 import threading
 import time
@@ -75,13 +76,8 @@ def figure(
         ok = None
     else:
         ok = bool(value >= limit) if at_least else bool(value <= limit)
-    return {
-        "value": value,
-        "unit": unit,
-        "limit": limit,
-        "limit_text": ("at least " if at_least else "at most ") + limit_text,
-        "ok": ok,
-    }
+    side = "" if limit is None else ("at least " if at_least else "at most ")
+    return {"value": value, "unit": unit, "limit": limit, "limit_text": side + limit_text, "ok": ok}
 
 
 class _System:
@@ -486,7 +482,8 @@ def link_integrity(ber: float, duration_s: float, seed: int = 7) -> dict[str, An
 
 
 def run(quick: bool) -> dict[str, Any]:
-    result: dict[str, Any] = {}
+    # The load this ran under: the tick and latency tails are the OS scheduler's on a busy box.
+    result: dict[str, Any] = {"load_average_1min_at_start": os.getloadavg()[0]}
     with tempfile.TemporaryDirectory() as tmp, ProcessGroup(Path(tmp) / "logs") as group:
         system = _System(group, Path(tmp))
         try:
@@ -502,6 +499,7 @@ def run(quick: bool) -> dict[str, Any]:
             result["tick"]["console_frames"] = system.console.frames
         finally:
             system.close()
+    result["load_average_1min_at_end"] = os.getloadavg()[0]
     result["link_integrity"] = link_integrity(1e-3, 20.0 if quick else 120.0)
     result["figures"] = _figures(result)
     return result
