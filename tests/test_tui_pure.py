@@ -210,3 +210,24 @@ def test_task_files_are_listed_once(tmp_path: Path) -> None:
     (tmp_path / "a.task").write_text("wait 1\n")
     (tmp_path / "b.txt").write_text("")
     assert task_files([tmp_path, tmp_path, tmp_path / "missing"]) == [tmp_path / "a.task"]
+
+
+def test_link_panel_counts_broken_frames_and_shows_the_profile_ipc2_applies() -> None:
+    s = ConsoleState()
+    stats = {"frames_good": 40, "crc_errors": 7, "framing_errors": 30, "resyncs": 37, "gaps": 1}
+    s.on_ipc1_status({"link": {"up": True, "state": "degraded", "stats": stats}}, 0.0)
+    # IPC-2's status carries the profile it received and its injector's counters
+    link2 = {"profile": "up:drop=0.5,seed=3", "faults": {"chunks_dropped": 9, "bytes_dropped": 90}}
+    s.on_ipc2_status({"rate_hz": [8.0], "link": link2}, 0.0)
+    lines = panels.link_panel(s, 0.0).plain.splitlines()
+    assert lines[1].split() == ["frames", "40", "gaps", "1", "lost", "-"]
+    assert lines[2].split() == ["crc", "7", "framing", "30", "resync", "37"]
+    # whole chunks dropped: their byte count is not repeated
+    assert lines[3] == "Faults up:drop=0.5,seed=3  IPC-2 tx: 9 chunks dropped"
+
+
+def test_fault_line_says_none_or_unknown() -> None:
+    assert panels.faults_text({"profile": "", "faults": {"chunks_dropped": 0}}) == " none"
+    assert panels.faults_text(None) == " ? (no IPC-2 status)"
+    flipped = {"profile": "up:ber=0.001", "faults": {"bits_flipped": 12, "bytes_dropped": 0}}
+    assert panels.faults_text(flipped) == " up:ber=0.001  IPC-2 tx: 12 bits flipped"

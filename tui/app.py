@@ -85,8 +85,15 @@ class MapWidget(Widget):
         canvas = mapview.render(scene, view, cols, rows)
         text = Text(no_wrap=True, overflow="crop")
         for row in canvas.chars():
+            # one append per run of equal style, not per cell: ~10x fewer, the render's main cost
+            run, run_style = "", ""
             for ch, style in row:
-                text.append(ch, style=style or None)
+                if style != run_style and run:
+                    text.append(run, style=run_style or None)
+                    run = ""
+                run += ch
+                run_style = style
+            text.append(run, style=run_style or None)
             text.append("\n")
         name = (c.state.world or {}).get("name", "no world yet")
         text.append(

@@ -97,6 +97,7 @@ def demo_state(n_sonar: int = 8) -> ConsoleState:
             "stats": {
                 "frames_good": 1523,
                 "crc_errors": 3,
+                "framing_errors": 1,
                 "gaps": 2,
                 "lost_frames": 2,
                 "resyncs": 3,
@@ -113,7 +114,10 @@ def demo_state(n_sonar: int = 8) -> ConsoleState:
         {"t": 12.2, "x": 1.012, "y": 0.556, "heading": 1.5621, "vx": 0, "vy": 0.4, "omega": 0},
         DEMO_NOW_S,
     )
-    s.on_ipc2_status({"rate_hz": [11.6] * n_sonar, "stats": {}, "scan_id": 140}, DEMO_NOW_S)
+    ipc2_link = {"profile": "up:ber=0.0001", "faults": {"chunks_dropped": 0, "bits_flipped": 41}}
+    s.on_ipc2_status(
+        {"rate_hz": [11.6] * n_sonar, "stats": {}, "scan_id": 140, "link": ipc2_link}, DEMO_NOW_S
+    )
     for name in ("world", "ipc1", "ipc2"):
         s.on_alive(name, True)
     for i, text in enumerate(

@@ -111,6 +111,7 @@ def wheels_panel(state: ConsoleState, now_s: float) -> Text:
             f"{fmt_num(at('duty'), '{:+.2f}'):>8}{fmt_num(at('current_a'), '{:+.2f}'):>8}"
             f"{fmt_num(None if err is None else 1000 * err, '{:+.1f}'):>10}\n"
         )
+    t.rstrip()  # no blank last line: the side column is tight at 48 rows
     return t
 
 
@@ -131,14 +132,19 @@ def link_panel(state: ConsoleState, now_s: float) -> Text:
         f" rtt {fmt_num(None if rtt is None else rtt * 1000, '{:.1f}')} ms"
         f"  hb age {fmt_num(None if hb is None else hb * 1000, '{:.0f}')} ms\n"
     )
+    # A lost chunk inside a frame breaks that frame (crc or framing error, then a resync); only
+    # a frame lost whole shows as a sequence gap. Both kinds are counted here, at IPC-1.
     t.append(
         f"      frames {fmt_num(_d(stats, 'frames_good'), '{:.0f}')}"
-        f"  crc {fmt_num(_d(stats, 'crc_errors'), '{:.0f}')}"
         f"  gaps {fmt_num(_d(stats, 'gaps'), '{:.0f}')}"
-        f"  lost {fmt_num(_d(stats, 'lost_frames'), '{:.0f}')}"
+        f"  lost {fmt_num(_d(stats, 'lost_frames'), '{:.0f}')}\n"
+        f"      crc {fmt_num(_d(stats, 'crc_errors'), '{:.0f}')}"
+        f"  framing {fmt_num(_d(stats, 'framing_errors'), '{:.0f}')}"
         f"  resync {fmt_num(_d(stats, 'resyncs'), '{:.0f}')}\n"
     )
     ipc2 = state.ipc2.data if state.ipc2.fresh(now_s) else None
+    t.append("Faults", style="bold")
+    t.append(faults_text(_d(ipc2, "link")) + "\n")
     rates = _d(ipc2, "rate_hz")
     t.append("IPC-2 ", style="bold")
     if isinstance(rates, list):
@@ -173,6 +179,40 @@ def link_panel(state: ConsoleState, now_s: float) -> Text:
     return t
 
 
+INJECTED = (  # the fault injector's counters on IPC-2's transmitter, as the panel names them
+    ("chunks_dropped", "chunks dropped"),
+    ("bytes_dropped", "bytes dropped"),
+    ("bits_flipped", "bits flipped"),
+    ("garbage_bytes", "garbage bytes"),
+    ("duplicated", "dup"),
+    ("reordered", "reordered"),
+    ("cut_bytes", "bytes cut"),
+)
+
+
+def faults_text(ipc2_link: Any) -> str:
+    """The fault profile as IPC-2 applies it, and what its transmitter injected so far.
+
+    Taken from IPC-2's own status (not from what the console sent), so the line confirms the
+    profile arrived. IPC-2 receives the whole profile (both directions) and applies "up".
+    """
+    if not isinstance(ipc2_link, dict) or "profile" not in ipc2_link:
+        return " ? (no IPC-2 status)"
+    text = f" {ipc2_link.get('profile') or 'none'}"
+    counters = ipc2_link.get("faults")
+    if isinstance(counters, dict):
+        done = [
+            f"{int(counters[key])} {label}"
+            for key, label in INJECTED
+            if isinstance(counters.get(key), (int, float)) and counters[key] > 0
+        ]
+        if counters.get("chunks_dropped"):  # whole chunks dropped: their bytes say no more
+            done = [d for d in done if not d.endswith("bytes dropped")]
+        if done:
+            text += "  IPC-2 tx: " + ", ".join(done[:2])
+    return text
+
+
 def sonar_panel(state: ConsoleState, now_s: float, robot: Robot, width: int = 30) -> Text:
     """Eight range bars: length = range / max range; green when valid, red 'no echo' when not."""
     t = Text()
@@ -198,6 +238,7 @@ def sonar_panel(state: ConsoleState, now_s: float, robot: Robot, width: int = 30
             t.append("░" * width, style="red")
             label = "no echo" if rng is None else f"{rng:.2f} m ✗"
             t.append(f" {label}\n", style="red")
+    t.rstrip()
     return t
 
 
