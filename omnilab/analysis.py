@@ -99,15 +99,25 @@ class PoseSeries:
     def __len__(self) -> int:
         return len(self.t_s)
 
-    def speed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(t mid, speed [m/s], yaw rate [rad/s]) by finite differences of consecutive poses."""
+    def speed(self, window_s: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t mid, speed [m/s], yaw rate [rad/s]) by differences across about `window_s`.
+
+        A 10 ms sample is taken at the tick's scheduled time, and a late tick catches up with
+        the next one: single-step differences of a loaded run's odometry spike; a 50 ms base
+        (5 samples) shows the profile. Coarser series (reports) use their own spacing.
+        """
         if len(self) < 2:
             return np.zeros(0), np.zeros(0), np.zeros(0)
-        dt = np.diff(self.t_s)
+        step = float(np.median(np.diff(self.t_s)))
+        k = max(1, round(window_s / step)) if step > 0 else 1
+        k = min(k, len(self) - 1)
+        dt = self.t_s[k:] - self.t_s[:-k]
         ok = dt > 1e-9
-        dx, dy = np.diff(self.x_m)[ok], np.diff(self.y_m)[ok]
-        dh = np.angle(np.exp(1j * np.diff(self.heading_rad)))[ok]
-        mid = (self.t_s[1:] + self.t_s[:-1])[ok] / 2
+        dx = (self.x_m[k:] - self.x_m[:-k])[ok]
+        dy = (self.y_m[k:] - self.y_m[:-k])[ok]
+        dh = np.unwrap(self.heading_rad)
+        dh = (dh[k:] - dh[:-k])[ok]
+        mid = ((self.t_s[k:] + self.t_s[:-k]) / 2)[ok]
         return mid, np.hypot(dx, dy) / dt[ok], dh / dt[ok]
 
     def at(self, t_s: float) -> tuple[float, float] | None:
@@ -147,6 +157,18 @@ class Marks:
         return cls(pauses, estops, replans)
 
 
+def _gapped(t: np.ndarray, *ys: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Insert NaN where samples stop for a while (a plan waiting), so no line bridges the gap."""
+    if len(t) < 3:
+        return (t, *ys)
+    dt = np.diff(t)
+    gap = np.flatnonzero(dt > 10 * float(np.median(dt)))
+    if gap.size == 0:
+        return (t, *ys)
+    t2 = np.insert(t, gap + 1, (t[gap] + t[gap + 1]) / 2)
+    return (t2, *(np.insert(np.asarray(y, dtype=float), gap + 1, np.nan) for y in ys))
+
+
 def _t0(data: Mapping[str, Sequence[Mapping[str, Any]]]) -> float:
     ts = [float(m["t"]) for msgs in data.values() for m in msgs[:1] if "t" in m]
     return min(ts) if ts else 0.0
@@ -176,7 +198,7 @@ def _draw_world(ax: Any, world: Mapping[str, Any]) -> None:
     first = True
     for s in world.get("shapes", []):
         kind = s.get("kind")
-        label = "obstacles" if first else None
+        label = "obstacles (at the start)" if first else None
         if kind == "wall":
             (ax_, ay), (bx, by) = s["a_m"], s["b_m"]
             ax.plot([ax_, bx], [ay, by], color="0.25", lw=3, label=label, solid_capstyle="butt")
@@ -236,9 +258,9 @@ def plot_path(data: Mapping[str, Sequence[Mapping[str, Any]]], out: Path) -> Pat
     if world:
         _draw_world(ax, world[-1])
     styles = (
-        ("/plan", "plan", "tab:blue", "--", 1.5),
         ("/odometry", "odometry (IPC-1)", "tab:green", "-", 1.5),
         ("/truth", "truth (world)", "black", "-", 1.0),
+        ("/plan", "plan", "tab:blue", "--", 1.5),  # last: on top
     )
     series: dict[str, PoseSeries] = {}
     for topic, label, color, ls, lw in styles:
@@ -285,9 +307,9 @@ def plot_velocity(data: Mapping[str, Sequence[Mapping[str, Any]]], out: Path) ->
     marks = Marks.of(data.get("/events", []), _t_end(data))
     fig, (ax_v, ax_w) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
     for topic, label, color, ls in (
-        ("/plan", "plan", "tab:blue", "--"),
         ("/odometry", "odometry", "tab:green", "-"),
         ("/truth", "truth", "black", "-"),
+        ("/plan", "plan", "tab:blue", "--"),  # last: on top
     ):
         if not data.get(topic):
             continue
@@ -299,8 +321,10 @@ def plot_velocity(data: Mapping[str, Sequence[Mapping[str, Any]]], out: Path) ->
             w = np.array([float(m["omega"]) for m in msgs])
         else:
             t, v, w = PoseSeries.of(msgs).speed()
-        ax_v.plot(t - t0, v, ls, color=color, lw=1.2, label=label)
-        ax_w.plot(t - t0, np.degrees(w), ls, color=color, lw=1.2, label=label)
+        lw = 1.6 if topic == "/plan" else 1.1
+        t, v, w = _gapped(t, v, w)
+        ax_v.plot(t - t0, v, ls, color=color, lw=lw, label=label)
+        ax_w.plot(t - t0, np.degrees(w), ls, color=color, lw=lw, label=label)
     for ax in (ax_v, ax_w):
         _mark(ax, marks, t0)
         ax.grid(True, alpha=0.3)
