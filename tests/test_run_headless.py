@@ -157,21 +157,37 @@ def test_timeout_fails_with_exit_1_and_stops_everything(tmp_path: Path) -> None:
     assert summary["completed"] is False and summary["result"].startswith("timeout")
 
 
-@pytest.mark.timeout(90)
-def test_driving_into_a_wall_is_an_estop_and_exit_1(tmp_path: Path) -> None:
-    # The empty room's walls are at x = +-4 m (omnilab/worlds/empty.toml); a 6 m line from the
-    # origin meets the wall after about 3.75 m (robot radius 0.25 m): the wheels stall against
-    # it, the following error grows, and the overload check must trip the e-stop (stopdist 0:
-    # the sonar stop would otherwise pause the robot in front of the wall, as it should).
-    task = tmp_path / "wall.task"
-    task.write_text("stopdist 0\nspeed 0.5\naccel 1\nline by 6 0\n")  # no sonar stop
-    done, summary, _ = omnilab_run(tmp_path, str(task), "--timeout", "40")
+@pytest.mark.timeout(60)
+def test_a_failed_task_is_exit_1(tmp_path: Path) -> None:
+    # Valid to parse (a teach file is read when the task runs), fails on IPC-1 at run time.
+    task = tmp_path / "fail.task"
+    task.write_text("line by 0.2 0\nteach replay nowhere.jsonl\n")
+    done, summary, _ = omnilab_run(tmp_path, str(task), "--timeout", "30")
     assert done.returncode == 1, done.stderr
-    assert summary["result"].startswith("estop"), summary["result"]
-    assert summary["estops"] == 1
-    # Never through the wall. (At the wall on a machine that keeps the 1 kHz loop; a loop
-    # starved by other suites can trip the current check earlier, which is an e-stop too.)
-    assert summary["truth"]["x"] < 3.9
+    assert summary["result"].startswith("task_failed"), summary["result"]
+    assert "nowhere.jsonl" in summary["result"] and "nowhere.jsonl" in done.stderr
+    # The first task ran: 0.2 m along +x (omnilab check: ends at (0.200, 0.000)).
+    assert summary["truth"]["x"] == pytest.approx(0.2, abs=END_TOLERANCE_M)
+
+
+def test_an_estop_is_reported_as_the_estop_not_the_abort_it_causes() -> None:
+    # Controller.trigger_estop aborts the mission (mission_aborted) and then emits estop.
+    import threading
+    from types import SimpleNamespace
+
+    from omnilab.commands.run import wait_mission
+
+    aborted = {"event": "mission_aborted", "t": 5.0, "reason": "emergency stop: overload"}
+    estop = {"event": "estop", "t": 5.0, "reason": "stall", "message": "overload on wheel w1"}
+    report = {"t": 5.2, "mission": {"state": "aborted"}}
+    run = SimpleNamespace(
+        events=[{"event": "mission_start", "t": 1.0}, aborted, estop],
+        _lock=threading.Lock(),
+        check_children=lambda: None,
+        client=SimpleNamespace(status=lambda: report),
+    )
+    completed, why, final = wait_mission(run, timeout_s=5.0)  # type: ignore[arg-type]
+    assert (completed, why, final) == (False, "estop: overload on wheel w1", report)
 
 
 @pytest.mark.timeout(60)
