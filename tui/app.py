@@ -179,6 +179,7 @@ class OmnilabConsole(App[int]):
         Binding("Z", "zoom(1.43)", show=False),
         Binding("v,V", "follow", show=False),
         Binding("u,U", "processes", show=False),
+        Binding("ctrl+s", "save_svg", show=False),
         Binding("question_mark", "help", "keys"),
         Binding("q", "quit_all", "quit"),
         Binding("ctrl+c", "quit_all", show=False, priority=True),
@@ -563,6 +564,18 @@ class OmnilabConsole(App[int]):
             self._in_worker(work, f"restart {name}")
 
         self.push_screen(ProcessScreen(dict(self.state.processes), focus_name), chosen)
+
+    def action_save_svg(self) -> None:
+        """An SVG of the screen in the run folder (the working folder for `omnilab tui`)."""
+        name = time.strftime("console-%Y%m%d-%H%M%S.svg")
+        try:
+            path = self.save_screenshot(name, str(self.record_dir))
+        except OSError as exc:
+            self.state.last_reply = f"refused screenshot: {exc}"
+            return
+        self.state.last_reply = f"screenshot: {path}"
+        self.state.log(f"screenshot saved: {path}")
+        self.refresh_panels()
 
     def action_help(self) -> None:
         self.push_screen(HelpScreen())

@@ -41,6 +41,7 @@ KEYS_HELP: tuple[tuple[str, str], ...] = (
     ("L", "start / stop a recording (MCAP)"),
     ("z  Z  v", "map zoom in / out, follow the robot on/off"),
     ("U", "processes started by `omnilab up`: logs, restart"),
+    ("ctrl+s", "save a screenshot (SVG) in the run folder"),
     ("?", "this help"),
     ("q  or  ctrl+c", "quit (stops every process `omnilab up` started)"),
 )

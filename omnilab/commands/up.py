@@ -1,8 +1,10 @@
 """`omnilab up`: the whole platform in one command, with the operator console in the foreground.
 
-Starts the world, IPC-2 and IPC-1 as separate processes (each logging to RUN_DIR/<name>.log,
-RUN_DIR = runs/<date-time>/ unless --run-dir), waits until each one's liveliness token is seen on
-Zenoh (so the console never opens on a half-started system), then opens the console. Quitting
+Starts the world, IPC-2 and IPC-1 together as separate processes (each logging to
+RUN_DIR/<name>.log, RUN_DIR = runs/<date-time>/ unless --run-dir; `--set` options go to every
+child, so `--set network.world=...` moves the whole platform), waits until each one's liveliness
+token is seen on Zenoh (so the console never opens on a half-started system), then opens the
+console. Quitting
 the console (q, ctrl+c, a closed terminal, SIGTERM) stops every child; a child that dies while the
 console is open is shown there with its last log lines and can be restarted from it.
 A child that dies or does not come up while starting stops everything, and the error names it
@@ -13,6 +15,7 @@ with the end of its log. `--no-console` keeps the processes running until SIGINT
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import threading
 import time
@@ -25,8 +28,9 @@ from omnilab.errors import RunFailed
 from omnilab.launcher import ProcessGroup
 from omnilab.robot import load_robot
 
-ORDER = ("world", "ipc2", "ipc1")  # IPC-2 waits for the world; IPC-1 for nobody
+ORDER = ("world", "ipc2", "ipc1")  # IPC-2 waits for the world (--world-timeout); IPC-1 for nobody
 COMMAND = {"world": "sim", "ipc2": "ipc2", "ipc1": "ipc1"}
+LEAVE_TIMEOUT_S = 3.0  # after SIGTERM/SIGHUP, the console's own exit may take this long
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -57,6 +61,8 @@ def child_args(name: str, args: argparse.Namespace) -> list[str]:
         out += ["--set", ov]
     if name == "world" and args.world:
         out += ["--world", str(Path(args.world).resolve())]
+    if name == "ipc2":  # it waits for the world, which starts at the same time
+        out += ["--world-timeout", f"{getattr(args, 'timeout', 20.0):g}"]
     return out
 
 
@@ -141,19 +147,36 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     app: Any = None
 
-    def on_signal(_sig: int, _frame: FrameType | None) -> None:
+    def on_signal(sig: int, _frame: FrameType | None) -> None:
         stop.set()
-        if app is not None:  # leave the console from outside its loop; the finally stops all
-            threading.Thread(target=lambda: app.call_from_thread(app.exit, 0)).start()
+        if app is not None:  # the console runs: leave it from outside its loop
+            threading.Thread(target=leave, args=(sig,), name="up-leave", daemon=True).start()
         else:
             raise KeyboardInterrupt
+
+    def leave(sig: int) -> None:
+        """Stop the children first, then ask the console to exit; exit anyway if it cannot.
+
+        A closed terminal (SIGHUP) leaves the console writing to a dead tty: its writer queue
+        fills, its loop blocks and would never run `exit`, so the finally would never run.
+        """
+        sup.stop_all()
+        threading.Thread(
+            target=lambda: app.call_from_thread(app.exit, 0), name="up-exit", daemon=True
+        ).start()
+        if not left.wait(LEAVE_TIMEOUT_S):
+            os._exit(128 + sig)
+
+    left = threading.Event()  # set once the console has returned
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGHUP)}
     try:
         print(f"omnilab up: logs in {run_dir}")
+        # All at once: start-up costs (imports, a session) overlap, so on a busy machine the
+        # wait is the slowest child's, not the sum. IPC-2 waits for the world by itself.
         for name in ORDER:
             sup.start(name)
-            wait_alive(sup, robot, (name,), args.timeout)
+        wait_alive(sup, robot, ORDER, args.timeout)
         if args.no_console:
             print("omnilab up: all processes up; ctrl+c stops them")
             signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -176,6 +199,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             app.run()
         finally:
+            left.set()
             backend.close()
         return 0
     finally:
