@@ -109,6 +109,8 @@ def parse_command(request: bytes | str | Mapping[str, Any], robot: Robot) -> Com
             obj = json.loads(request)
         except (ValueError, UnicodeDecodeError) as exc:
             raise CommandError(f"request is not JSON: {exc}") from None
+        except RecursionError:  # e.g. b"[" * 10_000: nested deeper than the JSON parser goes
+            raise CommandError("request is not JSON: nested too deeply") from None
     else:
         obj = request
     if not isinstance(obj, Mapping):

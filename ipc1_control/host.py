@@ -149,6 +149,9 @@ def run_ipc1(
             except CommandError as exc:
                 reply(refusal(exc.name, exc.reason))
                 return
+            except Exception as exc:  # a bug in validation must still answer, never hang a client
+                reply(refusal("", f"internal error validating the request: {exc!r}"))
+                return
             if command.name == "status":  # read-only: answered at once from the last report
                 reply({"ok": True, "cmd": "status", "status": controller.last_report})
                 return

@@ -171,3 +171,12 @@ def test_teach_points_set_listed_saved_cleared_and_replayed(rig: Rig, tmp_path: 
     assert send(rig, {"cmd": "start", "text": "teach replay"})["ok"]
     assert rig.run(10.0, rig.mission_over)
     assert rig.c.mission.phase.value == "done"
+
+
+def test_json_nested_too_deeply_is_refused_not_raised():
+    # b"[" * 10_000 makes Python's json module raise RecursionError, not ValueError.
+    from ipc1_control.commands import CommandError, parse_command
+    from omnilab.robot import load_robot
+
+    with pytest.raises(CommandError, match="nested too deeply"):
+        parse_command(b"[" * 10_000, load_robot())

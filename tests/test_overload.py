@@ -53,7 +53,8 @@ def test_an_interruption_restarts_the_timer(robot: Robot) -> None:
 
 def test_stall_is_high_current_with_the_wheel_not_turning(robot: Robot) -> None:
     ov = robot.overload
-    current = [0.0, -(ov.stall_current_a + 0.5), 0.0]  # 2.5 A: below the 4.5 A current limit
+    current = [0.0, -(ov.stall_current_a + 0.5), 0.0]  # still below the current limit
+    assert ov.stall_current_a + 0.5 < ov.current_limit_a
     turning = [0.0, 10.0, 0.0]
     stopped = [0.0, 0.4 * ov.stall_speed_rad_s, 0.0]
     mon = OverloadMonitor.from_robot(robot)

@@ -77,7 +77,15 @@ BAD_REQUESTS: list[Any] = [
     {"cmd": 7},  # command name of the wrong type
     {"cmd": "x" * 100_000},  # huge name
 ]
-MALFORMED: list[bytes] = [b"", b"{", b"\xff\xfe\x00garbage", b"[]", b"null", b"{}"]
+MALFORMED: list[bytes] = [
+    b"",
+    b"{",
+    b"\xff\xfe\x00garbage",
+    b"[]",
+    b"null",
+    b"{}",
+    b"[" * 10_000,  # deeper than the JSON parser recurses
+]
 
 
 def _ask(session: zenoh.Session, key: str, payload: bytes | str) -> dict[str, Any] | None:
@@ -188,3 +196,46 @@ def test_at_9600_baud_the_sonar_arrives_once_a_cycle_within_the_line_capacity(
     # The line is slower, and it shows: the bytes IPC-2 put on it stay within baud / 10 a second.
     assert (last["bytes_rx"] - first["bytes_rx"]) / span_s <= baud / 10 * 1.05
     assert stack.sonar_fresh(), stack.status().get("sonar")
+
+
+# The robot at (2.5, 0) facing the east wall's inner face at x = 4.0 m: contact when the chassis
+# centre reaches 4.0 - 0.25 = 3.75 m, after 1.25 m; the line asks for 2 m.
+WALL_WORLD = """
+name = "a wall ahead"
+[start]
+x_m = 2.5
+y_m = 0.0
+heading_deg = 0.0
+[[wall]]
+id = "east"
+a_m = [4.05, -2.0]
+b_m = [4.05, 2.0]
+thickness_m = 0.1
+"""
+WALL_FACE_X_M = 4.0
+
+
+@pytest.mark.timeout(60)
+def test_driving_blind_into_a_wall_trips_the_overload_estop_which_stays_latched(
+    stack: Stack,
+) -> None:
+    stack.up(world=WALL_WORLD)
+    r_body = stack.robot.body.radius_m
+    t0 = time.monotonic()
+    assert stack.client.start_text("sonar off all\npose 2.5 0 0\nspeed 0.3\nline by 2 0\n")["ok"]
+    estop = stack.wait_event("estop", 20.0, after_t=t0)
+    # Contact: the first ground-truth sample with the chassis at the wall (2 mm of slop), by its
+    # arrival time here (the same clock as IPC-1's event time).
+    contact = [m for m, s in stack.truth.since(t0) if s.x + r_body >= WALL_FACE_X_M - 0.002]
+    assert contact, "the robot never reached the wall"
+    assert estop["t"] - contact[0] <= 0.5, f"e-stop {estop['t'] - contact[0]:.3f} s after contact"
+    wheels = {w.name for w in stack.robot.wheels.wheel}
+    assert estop["wheel"] in wheels and estop["wheel"] in estop["message"], estop
+    assert estop["reason"] in ("current", "stall", "following_error"), estop
+    stack.settle()
+    time.sleep(0.5)  # the latch must hold across time, not just be observed once
+    assert stack.status()["mode"] == "estop"
+    assert stack.client.jog("back")["ok"] is False
+    assert stack.client.start_text("line by -0.5 0")["ok"] is False
+    assert stack.client.reset()["ok"]
+    stack.require(lambda: stack.status().get("mode") == "idle", 2.0, "idle after reset")
