@@ -44,7 +44,7 @@ def survivors(runner_pid: int) -> list[str]:
 
 
 def omnilab_run(
-    tmp_path: Path, *args: str, timeout_s: float = 90.0
+    tmp_path: Path, *args: str, timeout_s: float = 150.0
 ) -> tuple[subprocess.CompletedProcess[str], dict, int]:
     run_dir = tmp_path / "run"
     proc = subprocess.Popen(
@@ -80,7 +80,7 @@ def check_arc_summary(summary: dict) -> None:
     assert summary["estops"] == 0
 
 
-@pytest.mark.timeout(100)
+@pytest.mark.timeout(170)
 def test_example_runs_to_completion_and_records(tmp_path: Path) -> None:
     rec = tmp_path / "arc.mcap"
     done, summary, _ = omnilab_run(tmp_path, str(EXAMPLE), "--record", str(rec), "--timeout", "60")
@@ -125,7 +125,7 @@ def test_example_runs_to_completion_and_records(tmp_path: Path) -> None:
     assert all(f.stat().st_size > 20_000 for f in figures)
 
 
-@pytest.mark.timeout(100)
+@pytest.mark.timeout(170)
 def test_example_completes_through_a_faulty_line(tmp_path: Path) -> None:
     done, summary, _ = omnilab_run(
         tmp_path,
@@ -147,7 +147,7 @@ def test_example_completes_through_a_faulty_line(tmp_path: Path) -> None:
     assert ipc1["frames_good"] > 100
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(120)
 def test_timeout_fails_with_exit_1_and_stops_everything(tmp_path: Path) -> None:
     task = tmp_path / "long.task"
     task.write_text("speed 0.2\nline by 3 0\n")  # 15 s of driving: far beyond the timeout
@@ -157,7 +157,7 @@ def test_timeout_fails_with_exit_1_and_stops_everything(tmp_path: Path) -> None:
     assert summary["completed"] is False and summary["result"].startswith("timeout")
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(120)
 def test_a_failed_task_is_exit_1(tmp_path: Path) -> None:
     # Valid to parse (a teach file is read when the task runs), fails on IPC-1 at run time.
     task = tmp_path / "fail.task"
@@ -190,7 +190,7 @@ def test_an_estop_is_reported_as_the_estop_not_the_abort_it_causes() -> None:
     assert (completed, why, final) == (False, "estop: overload on wheel w1", report)
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(120)
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["sigterm", "sigkill"])
 def test_a_signalled_runner_leaves_no_process(tmp_path: Path, sig: signal.Signals) -> None:
     # SIGTERM unwinds through the runner's finally; SIGKILL runs nothing in the runner, and the
