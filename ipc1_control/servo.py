@@ -95,9 +95,13 @@ def load_params(cls: type[P], params: Mapping[str, Any], context: ControllerCont
 
 def saturate(value: float, limit: float) -> float:
     """Clamp to [-limit, limit]; NaN becomes 0 (fail safe: a bad number never reaches a motor)."""
-    if not math.isfinite(value):
-        return 0.0 if math.isnan(value) else math.copysign(limit, value)
-    return max(-limit, min(limit, value))
+    # Comparisons, not min/max and isfinite: this runs four times a wheel every millisecond.
+    # Every comparison with NaN is False, so NaN falls through to the last line; +-inf clamp.
+    if value > limit:
+        return limit
+    if value < -limit:
+        return -limit
+    return value if value == value else 0.0
 
 
 # -- the built-in PID ---------------------------------------------------------------------------
@@ -131,6 +135,10 @@ class PidController:
         self._integral = 0.0  # duty
         self._last_measured: float | None = None
         self._velocity_f = 0.0  # filtered wheel speed [rad/s]
+        # Derivative low-pass time constant [s], fixed by the params (0: no filter).
+        self._tau_s = (
+            1.0 / (2.0 * math.pi * p.derivative_filter_hz) if p.derivative_filter_hz > 0 else 0.0
+        )
         if p.anti_windup == "backcalc":
             if p.tracking_gain_1_s > 0:
                 self._kt = p.tracking_gain_1_s
@@ -164,8 +172,7 @@ class PidController:
         raw_velocity = (measured_rad - self._last_measured) / dt_s
         self._last_measured = measured_rad
         if p.derivative_filter_hz > 0:
-            tau = 1.0 / (2.0 * math.pi * p.derivative_filter_hz)
-            alpha = dt_s / (dt_s + tau)  # backward-Euler first-order low-pass
+            alpha = dt_s / (dt_s + self._tau_s)  # backward-Euler first-order low-pass
             self._velocity_f += alpha * (raw_velocity - self._velocity_f)
         else:
             self._velocity_f = raw_velocity

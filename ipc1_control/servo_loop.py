@@ -21,6 +21,9 @@ Design
   controllers are reset every tick, so enabling again causes no jump and no wound-up integral.
 * Pure: no clock, no Zenoh; `tick()` is given the counts and the displacement, and returns a
   `ServoOutput` the executive copies into the system base and onto `drive/cmd`.
+* Cost: the tick runs every millisecond, so its per-wheel state is tuples of plain floats (numpy's
+  per-call overhead dwarfs three multiplications) and the output's seven read-only arrays are
+  the rows of one array built in a single call. Same arithmetic, same results bit for bit.
 """
 
 from __future__ import annotations
@@ -97,9 +100,13 @@ class ServoLoop:
         self.subdivisions = subdivisions
         self.max_duty = max_duty
         n = kinematics.wheel_count
-        self._targets = np.zeros(n)
-        self._previous: np.ndarray | None = None  # wheel angles at the previous tick
-        self._step = np.zeros(n)  # target increment per tick of the current period
+        self.n = n
+        # Per-wheel state as tuples of plain floats: at n = 3 Python float arithmetic is several
+        # times cheaper than numpy's per-call overhead, and the loop runs every millisecond.
+        self._targets: tuple[float, ...] = (0.0,) * n
+        self._previous: tuple[float, ...] | None = None  # wheel angles at the previous tick
+        self._step: tuple[float, ...] = (0.0,) * n  # target increment per tick of the period
+        self._zeros: tuple[float, ...] = (0.0,) * n
         self._ticks_left = 0
         self._period: int | None = None
         self.enabled = True
@@ -137,9 +144,9 @@ class ServoLoop:
         """Resume closed-loop control from where the wheels are now (after reset)."""
         self.enabled = True
         if self._previous is not None:
-            self._targets = self._previous.copy()
+            self._targets = self._previous
             for c, q in zip(self.controllers, self._previous, strict=True):
-                c.reset(float(q))
+                c.reset(q)
 
     @property
     def targets_rad(self) -> np.ndarray:
@@ -153,81 +160,100 @@ class ServoLoop:
         values = (d.dx_m, d.dy_m, d.dtheta_rad)
         if not all(math.isfinite(v) for v in values):
             self.bad_inputs += 1
-            self._step[:] = 0.0
+            self._step = self._zeros
             self._ticks_left = 0
             return
         wheel_increments = self.kinematics.inverse_displacement(*values)
-        self._step = wheel_increments / self.subdivisions
+        self._step = tuple((wheel_increments / self.subdivisions).tolist())
         self._ticks_left = self.subdivisions
+
+    def _measure(self, encoder_counts: Sequence[int] | np.ndarray) -> tuple[float, ...] | None:
+        """Counts as plain floats, or None for a sample that is not n finite numbers."""
+        if isinstance(encoder_counts, np.ndarray):
+            if encoder_counts.ndim != 1:
+                return None
+            encoder_counts = encoder_counts.tolist()
+        try:
+            counts = tuple([float(c) for c in encoder_counts])
+        except (TypeError, ValueError):
+            return None
+        if len(counts) != self.n or not all(map(math.isfinite, counts)):
+            return None
+        return counts
 
     def tick(
         self, encoder_counts: Sequence[int] | np.ndarray, displacement: PeriodDisplacement
     ) -> ServoOutput:
         """One servo tick: measurement -> odometer; period subdivision -> targets -> duties."""
-        counts = np.asarray(encoder_counts, dtype=float)
-        if counts.shape != self._targets.shape or not np.all(np.isfinite(counts)):
+        counts = self._measure(encoder_counts)
+        zeros = self._zeros
+        if counts is None:
             # Fail safe: a bad drive/state sample is dropped and the wheels get zero duty.
             self.bad_inputs += 1
-            position = self._previous if self._previous is not None else self._targets.copy()
-            return self._output(np.zeros_like(self._targets), position, np.zeros_like(position))
-        position = counts * self.rad_per_count
+            position = self._previous if self._previous is not None else self._targets
+            return self._output(zeros, position, zeros, zeros)
+        k = self.rad_per_count
+        position = tuple([c * k for c in counts])
         if self._previous is None:  # first sample: start at rest where the wheels are
-            self._previous = position.copy()
-            self._targets = position.copy()
+            self._previous = position
+            self._targets = position
             for c, q in zip(self.controllers, position, strict=True):
-                c.reset(float(q))
-        increment = position - self._previous
+                c.reset(q)
+        increment = tuple([q - q0 for q, q0 in zip(position, self._previous, strict=True)])
         self._previous = position
-        self.odometer.update(increment)
+        self.odometer.update(increment)  # type: ignore[arg-type]  # any sequence of n floats
 
         if displacement.period != self._period:
             self._start_period(displacement)
+        step = self._step
         if self.enabled and self._ticks_left > 0:
-            self._targets = self._targets + self._step
+            self._targets = tuple([q + dq for q, dq in zip(self._targets, step, strict=True)])
             self._ticks_left -= 1
-            target_velocity = self._step / self.tick_s
+            target_velocity = tuple([dq / self.tick_s for dq in step])
         else:
-            target_velocity = np.zeros_like(self._targets)
+            target_velocity = zeros
 
-        duty = np.zeros_like(self._targets)
         if self.enabled:
-            for i, controller in enumerate(self.controllers):
-                u = controller.update(
-                    float(self._targets[i]),
-                    float(position[i]),
-                    float(target_velocity[i]),
-                    self.tick_s,
-                )
-                duty[i] = saturate(float(u), self.max_duty)
+            dt, limit = self.tick_s, self.max_duty
+            wheels = zip(self.controllers, self._targets, position, target_velocity, strict=True)
+            duty = tuple(
+                [
+                    saturate(float(c.update(q_ref, q, w_ref, dt)), limit)
+                    for c, q_ref, q, w_ref in wheels
+                ]
+            )
         else:
+            duty = zeros
             self._ticks_left = 0  # periods arriving while disabled are discarded, not replayed
-            self._targets = position.copy()
+            self._targets = position
             for c, q in zip(self.controllers, position, strict=True):
-                c.reset(float(q))
+                c.reset(q)
         return self._output(duty, position, increment, target_velocity)
 
     def _output(
         self,
-        duty: np.ndarray,
-        position: np.ndarray,
-        increment: np.ndarray,
-        target_velocity: np.ndarray | None = None,
+        duty: tuple[float, ...],
+        position: tuple[float, ...],
+        increment: tuple[float, ...],
+        target_velocity: tuple[float, ...],
     ) -> ServoOutput:
-        # Every array here is fresh or never modified in place again: mark read-only, no copy.
-        tv = target_velocity if target_velocity is not None else np.zeros_like(duty)
+        targets, tick_s = self._targets, self.tick_s
+        velocity = [dq / tick_s for dq in increment]
+        error = [q_ref - q for q_ref, q in zip(targets, position, strict=True)]
+        # The seven read-only arrays as rows of ONE array: a single numpy construction and one
+        # read-only flag instead of seven of each (rows of a read-only array are read-only views).
+        rows = np.array(
+            [*duty, *targets, *position, *increment, *velocity, *target_velocity, *error]
+        ).reshape(7, self.n)
+        rows.flags.writeable = False
         return ServoOutput(
-            duty=_read_only(duty),
-            target_rad=_read_only(self._targets),
-            position_rad=_read_only(position),
-            increment_rad=_read_only(increment),
-            velocity_rad_s=_read_only(increment / self.tick_s),
-            target_velocity_rad_s=_read_only(tv),
-            following_error_rad=_read_only(self._targets - position),
+            duty=rows[0],
+            target_rad=rows[1],
+            position_rad=rows[2],
+            increment_rad=rows[3],
+            velocity_rad_s=rows[4],
+            target_velocity_rad_s=rows[5],
+            following_error_rad=rows[6],
             pose=self.odometer.pose,
             kinematics=self.kinematics,
         )
-
-
-def _read_only(a: np.ndarray) -> np.ndarray:
-    a.flags.writeable = False
-    return a
