@@ -55,7 +55,9 @@ class OverloadMonitor:
     def __init__(self, config: Overload, wheel_names: Sequence[str]):
         self.config = config
         self.wheel_names = tuple(wheel_names)
-        self._timers_s = np.zeros((len(REASONS), len(self.wheel_names)))
+        # timers[reason][wheel] [s]: lists of plain floats, updated every servo tick (numpy
+        # element access costs more than the arithmetic at this size).
+        self._timers_s = [[0.0] * len(self.wheel_names) for _ in REASONS]
         self._trip: OverloadTrip | None = None
 
     @classmethod
@@ -69,12 +71,12 @@ class OverloadMonitor:
     @property
     def timers_s(self) -> np.ndarray:
         """(reason, wheel) time each condition has held [s] (copy, for the report)."""
-        return self._timers_s.copy()
+        return np.array(self._timers_s)
 
     def reset(self) -> None:
         """Clear the latch and every timer (operator's explicit reset)."""
         self._trip = None
-        self._timers_s[:] = 0.0
+        self._timers_s = [[0.0] * len(self.wheel_names) for _ in REASONS]
 
     def update(
         self,
@@ -88,24 +90,28 @@ class OverloadMonitor:
             return self._trip
         c = self.config
         limits = (c.following_error_limit_rad, c.current_limit_a, c.stall_current_a)
-        timers = self._timers_s
+        err_timers, cur_timers, stall_timers = self._timers_s
         dt = max(dt_s, 0.0)
+        trip_s = c.time_s - _EPS_S
+        due = False  # some timer reached time_s: find which below, in the tie-breaking order
         # Plain floats: for three wheels a Python loop is several times cheaper than numpy calls.
         for w in range(len(self.wheel_names)):
             err = abs(float(following_error_rad[w]))
             cur = abs(float(current_a[w]))
             vel = abs(float(velocity_rad_s[w]))
             # `not (x <= limit)` is True for NaN: a broken measurement counts as above.
-            above = (
-                not err <= limits[0],
-                not cur <= limits[1],
-                not cur < limits[2] and not vel >= c.stall_speed_rad_s,
-            )
-            for r in range(len(REASONS)):
-                timers[r, w] = timers[r, w] + dt if above[r] else 0.0
-        for r in range(len(REASONS)):  # reason order, then wheel order, decides a tie
-            for w in range(len(self.wheel_names)):
-                if timers[r, w] >= c.time_s - _EPS_S and timers[r, w] > 0.0:
+            t = err_timers[w] = err_timers[w] + dt if not err <= limits[0] else 0.0
+            due = due or (t >= trip_s and t > 0.0)
+            t = cur_timers[w] = cur_timers[w] + dt if not cur <= limits[1] else 0.0
+            due = due or (t >= trip_s and t > 0.0)
+            stalled = not cur < limits[2] and not vel >= c.stall_speed_rad_s
+            t = stall_timers[w] = stall_timers[w] + dt if stalled else 0.0
+            due = due or (t >= trip_s and t > 0.0)
+        if not due:
+            return None
+        for r, timers in enumerate(self._timers_s):  # reason order, then wheel order, decides a tie
+            for w, held_s in enumerate(timers):
+                if held_s >= trip_s and held_s > 0.0:
                     values = (following_error_rad, current_a, current_a)[r]
                     self._trip = OverloadTrip(
                         wheel=self.wheel_names[w],
@@ -113,7 +119,7 @@ class OverloadMonitor:
                         reason=REASONS[r],
                         value=abs(float(values[w])),
                         limit=float(limits[r]),
-                        held_s=float(timers[r, w]),
+                        held_s=held_s,
                     )
                     return self._trip
         return None
