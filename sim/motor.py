@@ -93,31 +93,39 @@ class DriveTrain:
         self.speed_rad_s = [0.0] * n  # wheel speed, positive drives along the wheel direction
         self.angle_rad = [0.0] * n  # wheel angle since start
         self.current_a = [0.0] * n
-        self.duty = [0.0] * n
+        self.duty = [0.0] * n  # written by set_duties only (it also sets the voltages)
+        self._voltage_v = [0.0] * n  # amplifier output for each duty, constant between commands
+        # Constants of the torque equation, gathered once: the plant asks for a torque per wheel
+        # per physics substep (several thousand times a simulated second).
+        self._torque_gain = params.gear_efficiency * params.gear_ratio  # eta N
 
     def set_duties(self, duties: Sequence[float]) -> None:
         """Duties in [-1, 1] (the amplifier saturates them); missing wheels get 0, NaN gets 0."""
         for i in range(self.n):
             d = float(duties[i]) if i < len(duties) else 0.0
             self.duty[i] = d if math.isfinite(d) else 0.0
+            self._voltage_v[i] = self.p.voltage_v(self.duty[i])
 
     def motor_torque_nm(self, i: int) -> float:
         """Torque of motor i at its wheel now [N m]; records its current."""
         p = self.p
+        k, limit_a = p.torque_constant_nm_a, p.current_limit_a
         w_motor = p.gear_ratio * self.speed_rad_s[i]
-        current = (p.voltage_v(self.duty[i]) - p.torque_constant_nm_a * w_motor) / p.resistance_ohm
-        current = max(-p.current_limit_a, min(p.current_limit_a, current))
+        current = (self._voltage_v[i] - k * w_motor) / p.resistance_ohm
+        # The amplifier's current limit, as max(-I, min(I, i)) but cheaper on this hot path
+        # (`not <=` keeps min's answer for NaN: the limit).
+        if not current <= limit_a:
+            current = limit_a
+        elif current < -limit_a:
+            current = -limit_a
         self.current_a[i] = current
-        return (
-            p.gear_efficiency
-            * p.gear_ratio
-            * (p.torque_constant_nm_a * current - p.viscous_friction_nm_s * w_motor)
-        )
+        return self._torque_gain * (k * current - p.viscous_friction_nm_s * w_motor)
 
     def advance(self, i: int, torque_nm: float, dt: float) -> None:
         """Integrate wheel i under a net torque at the wheel [N m] for dt [s]."""
-        self.speed_rad_s[i] += torque_nm / self.p.inertia_kg_m2 * dt
-        self.angle_rad[i] += self.speed_rad_s[i] * dt
+        speed = self.speed_rad_s[i] + torque_nm / self.p.inertia_kg_m2 * dt
+        self.speed_rad_s[i] = speed
+        self.angle_rad[i] += speed * dt
 
     def step(self, traction_n: Sequence[float], dt: float) -> None:
         """Advance by dt [s] with each tyre pushing the floor with traction_n[i] [N]."""

@@ -64,6 +64,8 @@ class Plant:
         )
         self.wheel_pos = [tuple(map(float, p)) for p in robot.wheel_positions_m]
         self.wheel_dir = [tuple(map(float, d)) for d in robot.wheel_directions]
+        # (index, contact point, drive direction) of each wheel, for step's inner loop
+        self._wheels = [(i, self.wheel_pos[i], self.wheel_dir[i]) for i in range(self.n)]
         self.drive = DriveTrain(MotorParams.from_robot(robot), self.n)
         self.traction_n = [0.0] * self.n
         self.slip_m_s = [0.0] * self.n  # rim speed minus body speed at the contact, along d_i
@@ -193,6 +195,8 @@ class Plant:
         # solved for F (below), so the stiff tyre never rings on the light wheel; the body side
         # (pymunk) stays explicit, stable while k_eff (1/m + l^2 n / I) h < 1 (docs/SIM.md).
         soften = 1.0 / (1.0 + k_tyre * radius * radius * h_over_j)
+        speed = drive.speed_rad_s
+        drag_v, drag_w = self.drag_n_s_m, self.drag_n_m_s
         for _ in range(self.substeps):
             angle = body.angle
             c, s = math.cos(angle), math.sin(angle)
@@ -201,27 +205,25 @@ class Plant:
             vbx = c * vwx + s * vwy  # body velocity in the body frame
             vby = -s * vwx + c * vwy
             fx = fy = torque = 0.0  # net tyre force (body frame) and moment on the body
-            for i in range(self.n):
-                rx, ry = self.wheel_pos[i]
-                dx, dy = self.wheel_dir[i]
+            for i, (rx, ry), (dx, dy) in self._wheels:
                 # contact-point velocity along the drive direction: d . (v + omega x r)
                 u = dx * (vbx - omega * ry) + dy * (vby + omega * rx)
                 tau_m = drive.motor_torque_nm(i)
-                w = drive.speed_rad_s[i]
-                force = k_tyre * (radius * (w + tau_m * h_over_j) - u) * soften
-                force = max(-f_max, min(f_max, force))
+                force = k_tyre * (radius * (speed[i] + tau_m * h_over_j) - u) * soften
+                # friction limit, as max(-f, min(f, force)) (NaN gives f, as min did), cheaper
+                if not force <= f_max:
+                    force = f_max
+                elif force < -f_max:
+                    force = -f_max
                 drive.advance(i, tau_m - force * radius, h)
-                self.slip_m_s[i] = drive.speed_rad_s[i] * radius - u
+                self.slip_m_s[i] = speed[i] * radius - u
                 self.traction_n[i] = force
                 fx += force * dx
                 fy += force * dy
                 torque += rx * force * dy - ry * force * dx
             # world-frame force at the centre: tyres (rotated) minus the floor's drag
-            body.force = (
-                c * fx - s * fy - self.drag_n_s_m * vwx,
-                s * fx + c * fy - self.drag_n_s_m * vwy,
-            )
-            body.torque = torque - self.drag_n_m_s * omega
+            body.force = (c * fx - s * fy - drag_v * vwx, s * fx + c * fy - drag_v * vwy)
+            body.torque = torque - drag_w * omega
             self.space.step(h)
         self.t += dt
 
