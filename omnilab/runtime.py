@@ -236,15 +236,21 @@ class Scheduler:
 
     def run_due(self) -> None:
         """Run every task due at the current tick, in priority order, and advance the tick."""
-        index = self._tick
-        tick = Tick(index=index, t=self.deadline(index), period_s=self.tick_s)
+        self._run_tick(self._tick, self.deadline(self._tick))
+
+    def _run_tick(self, index: int, deadline: float) -> None:
+        # Runs once per tick per host, thousands of times a second on a virtual clock: locals,
+        # no repeated attribute look-ups.
+        tick = Tick(index=index, t=deadline, period_s=self.tick_s)
+        timer = self._timer
         for task in self._tasks:
-            if task.flag is not None:
-                if not task.flag.take():
+            flag = task.flag
+            if flag is not None:
+                if not flag.take():
                     continue
-            elif (index - task.offset) % task.every != 0:
+            elif task.every != 1 and (index - task.offset) % task.every != 0:
                 continue
-            started = self._timer()
+            started = timer()
             try:
                 task.fn(tick)
             except Exception as exc:  # a task must never take the executive down
@@ -253,19 +259,20 @@ class Scheduler:
                 if self.on_error is not None:
                     self.on_error(task.name, exc)
             task.runs += 1
-            spent = self._timer() - started
+            spent = timer() - started
             if spent > task.worst_s:
                 task.worst_s = spent
         self._tick = index + 1
 
     def step(self) -> None:
         """Wait for the next deadline, then run that tick's tasks."""
-        deadline = self.deadline(self._tick)
-        self.clock.sleep_until(deadline)
-        woke = self.clock.now()
-        lateness = max(0.0, woke - deadline)
-        self.run_due()
-        done = self.clock.now()
+        clock, index = self.clock, self._tick
+        deadline = self.deadline(index)
+        clock.sleep_until(deadline)
+        woke = clock.now()
+        lateness = woke - deadline if woke > deadline else 0.0
+        self._run_tick(index, deadline)
+        done = clock.now()
         self.stats.record(lateness, done - woke)
         if done > deadline + self.tick_s:
             self.stats.overruns += 1
