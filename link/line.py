@@ -169,6 +169,13 @@ class Transmitter:
 
     # -- the tick -----------------------------------------------------------------------------
     def tick(self, now: float) -> None:
+        if not self._queued:
+            # Idle line (most ticks): no credit banks up, only delayed chunks may be due.
+            self._last_t = now
+            self._budget = 0.0
+            if self._delayed:
+                self._release(now)
+            return
         if self._last_t is None:
             self._last_t = now
         if self._queued:
