@@ -61,7 +61,13 @@ class MotorParams:
 
     def voltage_v(self, duty: float) -> float:
         """Amplifier output for a duty (saturating at max_duty)."""
-        return max(-self.max_duty, min(self.max_duty, duty)) * self.supply_voltage_v
+        # max(-m, min(m, duty)) by comparisons (cheaper; `not <=` gives m for NaN, as min did)
+        m = self.max_duty
+        if not duty <= m:
+            duty = m
+        elif duty < -m:
+            duty = -m
+        return duty * self.supply_voltage_v
 
     def free_speed_rad_s(self, duty: float) -> float:
         """Steady wheel speed with no load: k i = b w_m and i = (V - k w_m) / R give
@@ -98,13 +104,16 @@ class DriveTrain:
         # Constants of the torque equation, gathered once: the plant asks for a torque per wheel
         # per physics substep (several thousand times a simulated second).
         self._torque_gain = params.gear_efficiency * params.gear_ratio  # eta N
+        self._counts_per_rad = params.counts_per_motor_rev * params.gear_ratio / (2.0 * math.pi)
 
     def set_duties(self, duties: Sequence[float]) -> None:
         """Duties in [-1, 1] (the amplifier saturates them); missing wheels get 0, NaN gets 0."""
+        given, voltage_v = len(duties), self.p.voltage_v
         for i in range(self.n):
-            d = float(duties[i]) if i < len(duties) else 0.0
-            self.duty[i] = d if math.isfinite(d) else 0.0
-            self._voltage_v[i] = self.p.voltage_v(self.duty[i])
+            d = float(duties[i]) if i < given else 0.0
+            d = d if math.isfinite(d) else 0.0
+            self.duty[i] = d
+            self._voltage_v[i] = voltage_v(d)
 
     def motor_torque_nm(self, i: int) -> float:
         """Torque of motor i at its wheel now [N m]; records its current."""
@@ -135,8 +144,8 @@ class DriveTrain:
 
     def encoder_counts(self) -> tuple[int, ...]:
         """Counts at the motor shaft, quantised (floor) like a real counter."""
-        scale = self.p.counts_per_motor_rev * self.p.gear_ratio / (2.0 * math.pi)
-        return tuple(math.floor(a * scale) for a in self.angle_rad)
+        scale = self._counts_per_rad
+        return tuple([math.floor(a * scale) for a in self.angle_rad])
 
     def rim_speed_m_s(self, i: int) -> float:
         return self.speed_rad_s[i] * self.p.wheel_radius_m
