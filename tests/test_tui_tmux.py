@@ -30,9 +30,15 @@ def test_omnilab_up_in_a_terminal_jogs_runs_square_and_quits_cleanly(tmp_path: P
     tmux = Tmux()
     kids: list[int] = []
     try:
-        tmux.start(up_argv(run_dir, overrides), tmp_path, {"OMNILAB_NO_REALTIME": "1"})
+        env = {"OMNILAB_NO_REALTIME": "1", "PYTHONFAULTHANDLER": "1"}
+        tmux.start(up_argv(run_dir, overrides), tmp_path, env)
+        screen = tmux.wait_for(
+            "the map, every process alive and IPC-1's odometer",
+            lambda s: ALIVE.search(s) and odometer_x(s) is not None,
+            60,
+        )
         up_pid = tmux.pid
-        screen = tmux.wait_for("the map and every process alive", lambda s: ALIVE.search(s), 60)
+        assert up_pid, screen
         assert "m per 10 cells" in screen and "no world yet" not in screen, screen
         # the three children run on this test's ports, not the defaults
         kids = children(up_pid)
@@ -72,9 +78,13 @@ def test_omnilab_up_in_a_terminal_jogs_runs_square_and_quits_cleanly(tmp_path: P
         )
 
         tmux.keys("q")
-        tmux.wait_for("omnilab up exits", lambda s: tmux.dead()[0], 30)
+        if not wait_for(lambda: tmux.dead()[0], 30.0):
+            if running(up_pid):  # hung on the way out: faulthandler prints every thread's stack
+                os.kill(up_pid, signal.SIGABRT)
+                wait_for(lambda: not running(up_pid), 5.0)
+            raise AssertionError(f"omnilab up did not exit after q:\n{tmux.history()[-8000:]}")
         dead, status = tmux.dead()
-        assert dead and status == 0, tmux.screen()
+        assert dead and status == 0, f"exit status {status}\n{tmux.screen()}"
         assert "omnilab up: stopped world, ipc2, ipc1" in tmux.screen()
         assert wait_for(lambda: not any(running(k) for k in kids), 5.0), [
             k for k in kids if running(k)
@@ -83,5 +93,29 @@ def test_omnilab_up_in_a_terminal_jogs_runs_square_and_quits_cleanly(tmp_path: P
     finally:
         tmux.close()
         for kid in kids:  # this test's own children, by id, if anything above failed
+            if running(kid):
+                os.kill(kid, signal.SIGKILL)
+
+
+@pytest.mark.timeout(100)
+def test_closing_the_terminal_stops_every_process(tmp_path: Path) -> None:
+    """SIGHUP while the console runs: its tty is gone, so its own loop may never run `exit`;
+    `omnilab up` stops the children anyway (it used to leave all three running)."""
+    tmux = Tmux("-hup")
+    kids: list[int] = []
+    try:
+        tmux.start(up_argv(tmp_path / "run", loopback_overrides()), tmp_path, {})
+        tmux.wait_for("every process alive", lambda s: ALIVE.search(s), 60)
+        up_pid = tmux.pid
+        kids = children(up_pid)
+        assert len(kids) == 3, kids
+        tmux.kill_session()
+        # children stop on SIGTERM within their 3 s grace; up gives its console 3 s (LEAVE)
+        assert wait_for(lambda: not any(running(p) for p in [up_pid, *kids]), 15.0), [
+            p for p in [up_pid, *kids] if running(p)
+        ]
+    finally:
+        tmux.close()
+        for kid in kids:
             if running(kid):
                 os.kill(kid, signal.SIGKILL)

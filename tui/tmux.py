@@ -31,6 +31,7 @@ class Tmux:
     def __init__(self, tag: str = "") -> None:
         self.socket = f"omnilab-test-{os.getpid()}{tag}"
         self.session = "up"
+        self.socket_path = ""
 
     def _tmux(self, *args: str, check: bool = True) -> str:
         out = subprocess.run(
@@ -48,13 +49,18 @@ class Tmux:
     ) -> None:
         """Run `argv` in a new session of `size`; the pane stays (dead) after it exits."""
         # COLUMNS and LINES would override the pane's size for the command (get_terminal_size)
-        command = "exec env -u COLUMNS -u LINES " + " ".join(
-            [*(f"{k}={shlex.quote(v)}" for k, v in env.items()), shlex.join(argv)]
-        )  # exec: the pane's pid is the command's own
+        # The pane's shell prints the exit status (tmux's own pane_dead_status is sometimes
+        # left empty when the pty closes before the exit is reaped).
+        command = (
+            "env -u COLUMNS -u LINES "
+            + " ".join([*(f"{k}={shlex.quote(v)}" for k, v in env.items()), shlex.join(argv)])
+            + '; echo "[exit status $?]"'
+        )
         self._tmux(
             "new-session", "-d", "-s", self.session, "-x", str(size[0]), "-y", str(size[1]),
             "-c", str(cwd), command, ";", "set-option", "-t", self.session, "remain-on-exit", "on",
         )  # fmt: skip
+        self.socket_path = self._tmux("display-message", "-p", "#{socket_path}").strip()
 
     def keys(self, *keys: str, gap_s: float = 0.0) -> None:
         """tmux key names: 'Up', 'Enter', 'M', 'C-s', 'q'."""
@@ -67,19 +73,26 @@ class Tmux:
         """The pane's visible text."""
         return self._tmux("capture-pane", "-p", "-t", self.session, check=False)
 
+    def history(self) -> str:
+        """Everything the pane printed that is still in its history (for failure messages)."""
+        return self._tmux("capture-pane", "-p", "-S", "-", "-t", self.session, check=False)
+
     def pane(self, fmt: str) -> str:
         return self._tmux("display-message", "-p", "-t", self.session, fmt, check=False).strip()
 
     @property
     def pid(self) -> int:
-        return int(self.pane("#{pane_pid}") or 0)
+        """The command's pid (the one child of the pane's shell); 0 if it is not running."""
+        shell = int(self.pane("#{pane_pid}") or 0)
+        kids = children(shell) if shell else []
+        return kids[0] if kids else 0
 
     def dead(self) -> tuple[bool, int | None]:
-        """Whether the pane's command has exited, and its exit status then."""
-        text = self.pane("#{pane_dead} #{pane_dead_status}").split()
-        if not text or text[0] != "1":
+        """Whether the pane has exited, and the command's exit status (None: not printed)."""
+        if self.pane("#{pane_dead}") != "1":
             return False, None
-        return True, int(text[1]) if len(text) > 1 and text[1].lstrip("-").isdigit() else None
+        m = re.findall(r"\[exit status (\d+)\]", self.history())
+        return True, int(m[-1]) if m else None
 
     def wait_for(self, what: str, cond: Callable[[str], object], timeout_s: float) -> str:
         """Poll the screen until `cond(screen)` is true; the screen then, or fail with it."""
@@ -94,12 +107,15 @@ class Tmux:
             time.sleep(0.1)
         raise AssertionError(f"not within {timeout_s:g} s: {what}\n--- screen:\n{text}")
 
+    def kill_session(self) -> None:
+        """Close the terminal: the pane's command gets SIGHUP, as when a window is closed."""
+        self._tmux("kill-session", "-t", self.session, check=False)
+
     def close(self) -> None:
         """Kill this private server (and so the session: its command gets SIGHUP)."""
-        path = self._tmux("display-message", "-p", "#{socket_path}", check=False).strip()
         self._tmux("kill-server", check=False)
-        if path:  # a killed server can leave its socket file behind
-            Path(path).unlink(missing_ok=True)
+        if self.socket_path:  # a killed (or emptied) server can leave its socket file behind
+            Path(self.socket_path).unlink(missing_ok=True)
 
 
 def children(pid: int) -> list[int]:
@@ -165,7 +181,7 @@ def make_screenshot(target: Path, work: Path) -> None:
     files = task_files([work / "examples", REPO / "examples", work])
     try:
         tmux.start(up_argv(run_dir, loopback_overrides()), work, env)
-        tmux.wait_for("all alive", lambda s: ALIVE.search(s), 60)
+        tmux.wait_for("all alive", lambda s: ALIVE.search(s) and odometer_x(s) is not None, 60)
         tmux.keys(*["Up"] * 10, gap_s=0.05)  # a short jog forward: the odometer trail
         time.sleep(1.5)
         tmux.keys("M")
