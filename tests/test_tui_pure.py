@@ -10,7 +10,7 @@ import pytest
 from omnilab.robot import Robot
 from tui import mapview, panels
 from tui.mapview import BRAILLE_BASE, BrailleCanvas, Scene, View
-from tui.screens import parse_pose, task_files
+from tui.screens import parse_pose, task_files, task_summary
 from tui.state import STALE_AFTER_S, TRAIL_MIN_STEP_M, ConsoleState, format_event
 
 # -- braille canvas ---------------------------------------------------------------------------
@@ -231,3 +231,16 @@ def test_fault_line_says_none_or_unknown() -> None:
     assert panels.faults_text(None) == " ? (no IPC-2 status)"
     flipped = {"profile": "up:ber=0.001", "faults": {"bits_flipped": 12, "bytes_dropped": 0}}
     assert panels.faults_text(flipped) == " up:ber=0.001  IPC-2 tx: 12 bits flipped"
+
+
+def test_a_task_file_is_summarised_by_its_first_comment(tmp_path: Path) -> None:
+    described = tmp_path / "a.task"
+    described.write_text("\n# Drive a square.\n# More words.\nspeed 0.3\n")
+    bare = tmp_path / "b.task"
+    bare.write_text("speed 0.3\n# a comment after a command is not a description\n")
+    long = tmp_path / "c.task"
+    long.write_text("# " + "x" * 80 + "\n")
+    assert task_summary(described) == "Drive a square."
+    assert task_summary(bare) == ""
+    assert task_summary(long, width=10) == "x" * 9 + "…"
+    assert task_summary(tmp_path / "missing.task") == ""

@@ -11,6 +11,7 @@ import asyncio
 import queue
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -87,6 +88,26 @@ def test_fault_panel_snapshot(snap_compare: Any, robot: Robot) -> None:
 
 def test_help_screen_snapshot(snap_compare: Any, robot: Robot) -> None:
     assert snap_compare(demo_app(robot), press=["question_mark"], terminal_size=SIZE)
+
+
+def test_mission_picker_snapshot(
+    snap_compare: Any, robot: Robot, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """M: the task files of a fixed folder, each with its first comment as the description."""
+    examples = tmp_path / "examples"
+    examples.mkdir()
+    (examples / "square.task").write_text("# A one-metre square.\nspeed 0.4\nmove 1 0\n")
+    (examples / "arc.task").write_text("# Half a circle of radius 0.8 m.\narc 0.8 180\n")
+    (examples / "bare.task").write_text("speed 0.2\n")
+    monkeypatch.chdir(tmp_path)  # shown relative to the working folder: "examples/..."
+    app = OmnilabConsole(
+        robot,
+        NullBackend(),
+        state=demo_state(),
+        clock=lambda: DEMO_NOW_S,
+        task_folders=[examples],
+    )
+    assert snap_compare(app, press=["m"], terminal_size=SIZE)
 
 
 def test_no_data_screen_snapshot(snap_compare: Any, robot: Robot) -> None:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
+from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical, VerticalScroll
@@ -70,6 +71,22 @@ def task_files(folders: Sequence[Path]) -> list[Path]:
     return list(seen)
 
 
+def task_summary(path: Path, width: int = 60) -> str:
+    """The first comment line of a task file (what it does), cut to `width`; '' if none."""
+    try:
+        with path.open(errors="replace") as f:
+            for line in f:
+                text = line.strip()
+                if text.startswith("#"):
+                    text = text.lstrip("#").strip()
+                    return text if len(text) <= width else text[: width - 1] + "…"
+                if text:
+                    return ""  # commands before any comment: no description
+    except OSError:
+        return ""
+    return ""
+
+
 class TaskPicker(ModalScreen[Path | None]):
     """Choose a task file to start."""
 
@@ -91,7 +108,11 @@ class TaskPicker(ModalScreen[Path | None]):
                     shown = str(p.relative_to(self.base))
                 except ValueError:
                     shown = str(p)
-                opts.append(Option(shown, id=str(p)))
+                label = Text(shown, style="bold")
+                summary = task_summary(p)
+                if summary:
+                    label.append(f"  {summary}", style="dim")
+                opts.append(Option(label, id=str(p)))
             yield OptionList(*opts, id="tasks")
 
     def on_option_list_option_selected(self, event: OptionList.OptionSelected) -> None:
