@@ -208,7 +208,14 @@ def run_world(
     core = WorldCore(robot, world)
     keys = Keys.of(robot.network)
     say(try_realtime())
-    sched = Scheduler(clock or WallClock(spin_s=0.0002), robot.rates.physics_period_s)
+    # The world is the hardware: it must not lose time after a stall of its process, or the robot
+    # falls behind its controller's plan and the servo pushes it hard (false overloads). It steps
+    # the missed physics ticks back to back (about 80 us each) for up to half a second.
+    sched = Scheduler(
+        clock or WallClock(spin_s=0.0002),
+        robot.rates.physics_period_s,
+        max_catchup_ticks=round(0.5 / robot.rates.physics_period_s),
+    )
 
     def stop(_sig: int, _frame: FrameType | None) -> None:
         sched.stop()
