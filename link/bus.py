@@ -251,7 +251,7 @@ def decode_truth(data: bytes) -> Truth:
 
 # -- sim/edit -------------------------------------------------------------------------------------
 
-EDIT_OPS = ("add", "move", "remove", "push", "place")
+EDIT_OPS = ("add", "move", "remove", "push", "place", "restart_events")
 
 
 @dataclass(frozen=True)
@@ -263,6 +263,7 @@ class Edit:
     remove: `id`
     push:   an impulse on the robot, world frame: fields jx_n_s, jy_n_s, (j_omega_n_m_s)
     place:  put the robot at fields x_m, y_m, heading_deg, at rest
+    restart_events: the world file's obstacles back, its timed events counted from now
     """
 
     op: str

@@ -56,7 +56,7 @@ from link.endpoint import SerialEndpoint
 from link.faults import LinkFaults, parse_link_faults
 from link.line import memory_line
 from omnilab.commands.run import LINK_KEYS
-from omnilab.errors import UsageError
+from omnilab.errors import RunFailed, UsageError
 from omnilab.geometry import Pose2D, wrap_angle
 from omnilab.recording import Ipc1Taps, Recorder
 from omnilab.robot import Robot
@@ -333,6 +333,14 @@ class VirtualRun:
     def replies(self) -> list[dict[str, Any]]:
         return self._replies
 
+    def restart_world_events(self) -> None:
+        """The world file's timed events count from now, as `omnilab run` asks before a mission."""
+        from link.bus import Edit, decode_edit_reply, encode_edit
+
+        ok, error = decode_edit_reply(self.world.handle_edit(encode_edit(Edit("restart_events"))))
+        if not ok:
+            raise RunFailed(f"the world refused to restart its events: {error}")
+
     def start_mission(self, mission: Mission | Path | str) -> None:
         """Start a mission (a parsed Mission, a task file, or task text) through `start`."""
         if isinstance(mission, Mission):
@@ -499,6 +507,7 @@ def run_virtual(
             recorder.start(Path(record))
             run.record_world()
         run.boot()
+        run.restart_world_events()
         run.start_mission(mission)
         summary = run.run(timeout_s=timeout_s)
     finally:

@@ -83,6 +83,7 @@ class Plant:
         for shape in world.shapes:
             self.add(shape)
         self._events = list(world.events_in_order())
+        self._events_t0 = 0.0  # world time the file's event times count from [s]
         self.events_applied: list[tuple[float, Event]] = []  # (world time applied, event)
         self.edit_errors = 0
 
@@ -173,8 +174,22 @@ class Plant:
     def set_duties(self, duties: Sequence[float]) -> None:
         self.drive.set_duties(duties)
 
+    def restart_events(self) -> None:
+        """Play the world file's timed events again, counting from now.
+
+        The room goes back to the file's obstacles (edits and applied events undone) and every
+        event's `at` counts from the current world time, so an experiment's script starts with
+        the mission rather than with the world process. The robot stays where it is.
+        """
+        for ident in list(self.obstacles):
+            self.remove(ident)
+        for shape in self.world.shapes:
+            self.add(shape)
+        self._events = list(self.world.events_in_order())
+        self._events_t0 = self.t
+
     def _apply_due_events(self) -> None:
-        while self._events and self._events[0].at <= self.t + 1e-9:
+        while self._events and self._events_t0 + self._events[0].at <= self.t + 1e-9:
             event = self._events.pop(0)
             try:
                 self.apply_event(event)

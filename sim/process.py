@@ -175,6 +175,9 @@ class WorldCore:
                 raise BusError("edit: push needs numbers jx_n_s, jy_n_s, j_omega_n_m_s")
             with self.lock:
                 self.plant.push(float(jx), float(jy), float(jw))
+        elif edit.op == "restart_events":
+            with self.lock:
+                self.plant.restart_events()
         else:  # place
             x, y, h = (fields.get(k, 0.0) for k in ("x_m", "y_m", "heading_deg"))
             if not all(_num(v) for v in (x, y, h)):

@@ -12,7 +12,7 @@ import pytest
 from omnilab.errors import ConfigError
 from omnilab.robot import Robot
 from sim.plant import ROBOT_CATEGORY, Plant
-from sim.worldfile import load_world, world_path
+from sim.worldfile import Box, load_world, world_path
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "worlds"
 
@@ -183,6 +183,30 @@ def test_events_happen_at_their_time(robot: Robot) -> None:
         (3.0, "add"),
         (8.0, "remove"),
     ]
+
+
+def test_restarted_events_count_from_the_restart_and_the_room_is_the_files_again(
+    robot: Robot,
+) -> None:
+    # obstacle_pause: 'intruder' added at 3.0 s and removed at 8.0 s of the file's script.
+    world = load_world(EXAMPLES / "obstacle_pause.toml")
+    plant = Plant(robot, world)
+    dt = robot.rates.physics_period_s
+    while plant.t < 5.0 - 1e-9:  # the script has run: the intruder is there
+        plant.step(dt)
+    assert "intruder" in plant.obstacles
+    plant.add(Box(id="operator-box", center_m=(2.0, 2.0), size_m=(0.3, 0.3)))  # an edit
+    plant.restart_events()
+    # Back to the file's room: the four walls only; the script starts again from t = 5 s.
+    assert sorted(plant.obstacles) == sorted(s.id for s in world.shapes)
+    applied_before = len(plant.events_applied)
+    while plant.t < 14.0 - 1e-9:
+        plant.step(dt)
+    assert [(round(t, 6), e.action) for t, e in plant.events_applied[applied_before:]] == [
+        (8.0, "add"),  # 5 + 3
+        (13.0, "remove"),  # 5 + 8
+    ]
+    assert plant.edit_errors == 0
 
 
 def test_move_event_moves_the_obstacle(robot: Robot, tmp_path: Path) -> None:

@@ -310,6 +310,24 @@ class Run:
             put_faults(self.session, self.keys, faults)  # a put can race a late subscriber
         self.say(f"warning: could not confirm the fault profile on both hosts ({want})")
 
+    def restart_world_events(self) -> None:
+        """Have the world file's timed events count from the mission's start, not the world's.
+
+        The processes take seconds to come up; an obstacle scripted at 3 s must appear 3 s into
+        the mission, as in a virtual run.
+        """
+        from link.bus import Edit, decode_edit_reply, encode_edit
+
+        for reply in self.session.get(
+            self.keys.sim_edit, payload=encode_edit(Edit("restart_events")), timeout=5.0
+        ):
+            if reply.ok is not None:
+                ok, error = decode_edit_reply(reply.ok.payload.to_bytes())
+                if ok:
+                    return
+                raise RunFailed(f"the world refused to restart its events: {error}")
+        raise RunFailed("the world did not answer sim/edit (restart_events) within 5 s")
+
     def start_recording(self, target: Path) -> None:
         from omnilab.recording import Recorder
 
@@ -532,6 +550,7 @@ def run(args: argparse.Namespace) -> int:
             raise RunFailed(f"could not set IPC-1's odometer to the start pose: {reply['reason']}")
         if record is not None:
             state.start_recording(record)
+        state.restart_world_events()
         answer = state.client.start_file(str(Path(args.taskfile).resolve()))
         if not answer.get("ok"):
             raise RunFailed(f"IPC-1 refused the mission: {answer.get('reason')}")
