@@ -28,7 +28,7 @@ from ipc1_control.executive import PRIO_SENSOR, Controller, Recorder
 from link.bus import BusError, DriveCommand, DriveState, decode_drive_state, encode_drive_command
 from link.endpoint import SerialEndpoint
 from link.keys import Keys
-from link.session import open_session
+from link.session import close_all, open_session
 from link.zenoh_wire import LinkControl, ZenohWire
 from omnilab.robot import Robot
 from omnilab.runtime import Scheduler, Tick, WallClock, try_realtime
@@ -182,12 +182,6 @@ def run_ipc1(
         say("stopped: " + json.dumps(final))
         return final
     finally:
-        for thing in reversed(closers):
-            with contextlib.suppress(Exception):  # closing anyway
-                if hasattr(thing, "undeclare"):
-                    thing.undeclare()
-                else:
-                    thing.close()
-        session.close()
+        close_all(closers, session)
         for s, handler in old.items():
             signal.signal(s, handler)

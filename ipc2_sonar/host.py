@@ -18,7 +18,6 @@ robot description or option.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import signal
 import sys
@@ -33,7 +32,7 @@ from ipc2_sonar.core import Echoes, SonarCore
 from link.bus import BusError, decode_ping_reply, encode_ping_request
 from link.endpoint import SerialEndpoint
 from link.keys import Keys
-from link.session import open_session
+from link.session import close_all, open_session
 from link.zenoh_wire import LinkControl, ZenohWire
 from omnilab.errors import OmnilabError
 from omnilab.robot import Robot
@@ -231,12 +230,6 @@ def run_ipc2(
         )
         return final
     finally:
-        for thing in reversed(closers):
-            with contextlib.suppress(Exception):  # closing anyway
-                if hasattr(thing, "undeclare"):
-                    thing.undeclare()
-                else:
-                    thing.close()
-        session.close()
+        close_all(closers, session)
         for s, handler in old.items():
             signal.signal(s, handler)

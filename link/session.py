@@ -9,6 +9,7 @@ description (`network.zenoh_config`), merged on top.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 import threading
@@ -110,3 +111,22 @@ def open_session(
                 f"cannot open Zenoh session for {process} on {where!r}: {exc}",
                 source="network",
             ) from None
+
+
+def close_all(declared: list[Any], session: zenoh.Session | None) -> None:
+    """Undeclare (or close) what a process declared, newest first, then close its session.
+
+    Each step is attempted whatever the others did: at shutdown a peer may already be gone, and
+    an unclosed session hangs Python at exit.
+    """
+    for thing in reversed(declared):
+        try:
+            if hasattr(thing, "undeclare"):
+                thing.undeclare()
+            else:
+                thing.close()
+        except Exception:  # closing anyway
+            pass
+    if session is not None:
+        with contextlib.suppress(Exception):
+            session.close()

@@ -10,7 +10,6 @@ amplifiers, like the hardware watchdog of a PWM amplifier.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import signal
@@ -201,7 +200,7 @@ def run_world(
     """Run the world process until SIGINT/SIGTERM (or duration_s); return its final statistics."""
     import zenoh  # only the process needs Zenoh
 
-    from link.session import open_session
+    from link.session import close_all, open_session
 
     out = log or sys.stdout
 
@@ -290,9 +289,6 @@ def run_world(
         say("stopped: " + json.dumps(stats))
         return stats
     finally:
-        for d in reversed(declared):
-            with contextlib.suppress(Exception):  # closing anyway
-                d.undeclare()
-        session.close()
+        close_all(declared, session)
         for sig, handler in old.items():
             signal.signal(sig, handler)
