@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -86,68 +86,58 @@ def _with_limits(ctx: PlanContext, **changes: float) -> PlanContext:
     return ctx.replace(limits=dataclasses.replace(ctx.limits, **changes))
 
 
-class SpeedType(TaskTypeBase):
+class _LimitSetting(TaskTypeBase):
+    """`WORD VALUE`: one motion limit for the following tasks, checked against the robot's maximum.
+
+    A subclass only says which: its word, unit, robot limit, task class and MotionLimits field.
+    """
+
+    category = SETTING
+    unit: str  # as written in the task file
+    robot_limit: str  # attribute of robot.limits holding the maximum, in `unit`
+    task_class: Callable[..., Task]  # built with the value in SI (radians for angles)
+    limits_field: str  # the MotionLimits field it changes, also the task's field of that name
+    in_degrees = False  # the file's value is in degrees; SI is radians
+
+    def build(self, args: Args) -> Task:
+        value = args.number(0)
+        limit = getattr(args.robot.limits, self.robot_limit)
+        _check_limit(args, 0, self.name, value, self.unit, limit, f"limits.{self.robot_limit}")
+        si_value = math.radians(value) if self.in_degrees else value
+        return self.task_class(**{self.limits_field: si_value})
+
+    def apply(self, task: Task, ctx: PlanContext) -> PlanContext:
+        return _with_limits(ctx, **{self.limits_field: getattr(task, self.limits_field)})
+
+
+class SpeedType(_LimitSetting):
     name = "speed"
     grammar = 'speed: "speed" NUMBER'
-    category = SETTING
     usage = "speed V  (m/s)"
-
-    def build(self, args: Args) -> Task:
-        v = args.number(0)
-        lim = args.robot.limits.max_speed_m_s
-        _check_limit(args, 0, "speed", v, "m/s", lim, "limits.max_speed_m_s")
-        return SetSpeed(v)
-
-    def apply(self, task: SetSpeed, ctx: PlanContext) -> PlanContext:
-        return _with_limits(ctx, speed_m_s=task.speed_m_s)
+    unit, robot_limit, task_class, limits_field = "m/s", "max_speed_m_s", SetSpeed, "speed_m_s"
 
 
-class AccelType(TaskTypeBase):
+class AccelType(_LimitSetting):
     name = "accel"
     grammar = 'accel: "accel" NUMBER'
-    category = SETTING
     usage = "accel A  (m/s^2)"
-
-    def build(self, args: Args) -> Task:
-        a = args.number(0)
-        lim = args.robot.limits.max_accel_m_s2
-        _check_limit(args, 0, "accel", a, "m/s^2", lim, "limits.max_accel_m_s2")
-        return SetAccel(a)
-
-    def apply(self, task: SetAccel, ctx: PlanContext) -> PlanContext:
-        return _with_limits(ctx, accel_m_s2=task.accel_m_s2)
+    unit, robot_limit, task_class, limits_field = "m/s^2", "max_accel_m_s2", SetAccel, "accel_m_s2"
 
 
-class TurnRateType(TaskTypeBase):
+class TurnRateType(_LimitSetting):
     name = "turnrate"
     grammar = 'turnrate: "turnrate" NUMBER'
-    category = SETTING
     usage = "turnrate W  (deg/s)"
-
-    def build(self, args: Args) -> Task:
-        w = args.number(0)
-        lim = args.robot.limits.max_turn_rate_deg_s
-        _check_limit(args, 0, "turnrate", w, "deg/s", lim, "limits.max_turn_rate_deg_s")
-        return SetTurnRate(math.radians(w))
-
-    def apply(self, task: SetTurnRate, ctx: PlanContext) -> PlanContext:
-        return _with_limits(ctx, turn_rate_rad_s=task.turn_rate_rad_s)
+    unit, robot_limit, limits_field = "deg/s", "max_turn_rate_deg_s", "turn_rate_rad_s"
+    task_class, in_degrees = SetTurnRate, True
 
 
-class TurnAccelType(TaskTypeBase):
+class TurnAccelType(_LimitSetting):
     name = "turnaccel"
     grammar = 'turnaccel: "turnaccel" NUMBER'
-    category = SETTING
     usage = "turnaccel B  (deg/s^2)"
-
-    def build(self, args: Args) -> Task:
-        b = args.number(0)
-        lim = args.robot.limits.max_turn_accel_deg_s2
-        _check_limit(args, 0, "turnaccel", b, "deg/s^2", lim, "limits.max_turn_accel_deg_s2")
-        return SetTurnAccel(math.radians(b))
-
-    def apply(self, task: SetTurnAccel, ctx: PlanContext) -> PlanContext:
-        return _with_limits(ctx, turn_accel_rad_s2=task.turn_accel_rad_s2)
+    unit, robot_limit, limits_field = "deg/s^2", "max_turn_accel_deg_s2", "turn_accel_rad_s2"
+    task_class, in_degrees = SetTurnAccel, True
 
 
 class StopDistanceType(TaskTypeBase):
