@@ -18,6 +18,7 @@ check A against the equations, never against the printed matrix.
 from __future__ import annotations
 
 import math
+from operator import mul
 from typing import Any
 
 import numpy as np
@@ -71,6 +72,11 @@ class OmniKinematics:
             raise ValueError("wheel layout cannot produce every body twist (A has rank < 3)")
         # Least squares for n > 3 (the twist that best explains all wheels); exact for n = 3.
         self.pseudo_inverse: np.ndarray = np.linalg.pinv(self.matrix)
+        # The same rows as plain floats: the odometer applies them every 1 ms tick, and for three
+        # wheels Python arithmetic is several times cheaper than a numpy matrix product.
+        self._pinv_rows: tuple[tuple[float, ...], ...] = tuple(
+            tuple(row) for row in self.pseudo_inverse.tolist()
+        )
 
     @staticmethod
     def from_robot(robot: Any) -> OmniKinematics:
@@ -98,8 +104,13 @@ class OmniKinematics:
 
     def forward_displacement(self, wheel_increments_rad: np.ndarray) -> tuple[float, float, float]:
         """Body displacement (dx, dy, dtheta) from wheel angle increments [rad]."""
-        dx, dy, dtheta = self.pseudo_inverse @ np.asarray(wheel_increments_rad, dtype=float)
-        return float(dx), float(dy), float(dtheta)
+        w = (
+            wheel_increments_rad.tolist()
+            if isinstance(wheel_increments_rad, np.ndarray)
+            else [float(v) for v in wheel_increments_rad]
+        )
+        rx, ry, rt = self._pinv_rows
+        return sum(map(mul, rx, w)), sum(map(mul, ry, w)), sum(map(mul, rt, w))
 
     # The world/body rotation T of section 5, here too for callers that hold only the kinematics.
     world_velocity = staticmethod(world_velocity)
