@@ -79,6 +79,10 @@ def export_csv(path: str | Path, out_dir: str | Path) -> list[Path]:
 # -- series -------------------------------------------------------------------------------------
 
 
+# Faster than any motion between two samples (0.8 m/s at 10 ms is 8 mm): a jump, not travel [m].
+JUMP_M = 0.2
+
+
 @dataclass(frozen=True)
 class PoseSeries:
     t_s: np.ndarray
@@ -98,6 +102,18 @@ class PoseSeries:
 
     def __len__(self) -> int:
         return len(self.t_s)
+
+    def jumps(self, gap_m: float = JUMP_M) -> np.ndarray:
+        """Indices i where the pose jumped between samples i-1 and i (an odometer set by `pose`)."""
+        if len(self) < 2:
+            return np.zeros(0, dtype=int)
+        step = np.hypot(np.diff(self.x_m), np.diff(self.y_m))
+        return np.flatnonzero(step > gap_m) + 1
+
+    def drawable(self, gap_m: float = JUMP_M) -> tuple[np.ndarray, np.ndarray]:
+        """x, y with a NaN at each jump, so a plot does not draw the jump as travel."""
+        cut = self.jumps(gap_m)
+        return np.insert(self.x_m, cut, np.nan), np.insert(self.y_m, cut, np.nan)
 
     def speed(self, window_s: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t mid, speed [m/s], yaw rate [rad/s]) by differences across about `window_s`.
@@ -267,7 +283,7 @@ def plot_path(data: Mapping[str, Sequence[Mapping[str, Any]]], out: Path) -> Pat
         if data.get(topic):
             p = PoseSeries.of(data[topic])
             series[topic] = p
-            ax.plot(p.x_m, p.y_m, ls, color=color, lw=lw, label=label)
+            ax.plot(*p.drawable(), ls, color=color, lw=lw, label=label)
             _heading_ticks(ax, p, color)
     ref = series.get("/truth") or series.get("/odometry")
     if ref is not None and len(ref):
@@ -286,7 +302,10 @@ def plot_path(data: Mapping[str, Sequence[Mapping[str, Any]]], out: Path) -> Pat
         o, tr = series["/odometry"], series["/truth"]
         dx = o.x_m[-1] - tr.x_m[-1]
         dy = o.y_m[-1] - tr.y_m[-1]
-        ax.set_title(f"Path: final odometry - truth = {1000 * math.hypot(dx, dy):.1f} mm")
+        title = f"Path: final odometry - truth = {1000 * math.hypot(dx, dy):.1f} mm"
+        if len(o.jumps()):
+            title += " (the odometer was set during the run)"
+        ax.set_title(title)
     else:
         ax.set_title("Path")
     ax.set_aspect("equal", adjustable="datalim")

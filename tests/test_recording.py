@@ -460,3 +460,16 @@ def test_pose_mirrors_only_when_asked(tmp_path: Path) -> None:
     channels = channels_of(tmp_path / "m.mcap")
     for name in ("odometry", "plan", "truth"):
         assert channels[f"/{name}/pose"] == ("foxglove.PoseInFrame", 1)
+
+
+def test_an_odometer_set_mid_run_is_a_jump_not_travel() -> None:
+    from omnilab.analysis import PoseSeries
+
+    # 10 ms samples at 0.3 m/s (3 mm apart), then `pose 0 0 0` moves the odometer back 2 m.
+    xs = [-2.0 + 0.003 * k for k in range(5)] + [0.0, 0.003]
+    series = PoseSeries.of(
+        [{"t": 0.01 * k, "x": x, "y": 0.0, "heading": 0.0} for k, x in enumerate(xs)]
+    )
+    assert series.jumps().tolist() == [5]
+    x, _y = series.drawable()
+    assert len(x) == len(xs) + 1 and math.isnan(x[5])  # the line is broken at the reset
