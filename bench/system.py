@@ -37,30 +37,6 @@ import numpy as np
 from bench import bench_main, percentiles
 from omnilab.launcher import ProcessGroup, loopback_overrides, wait_for
 
-ROOM = """
-name = "bench room"
-[start]
-x_m = 0.0
-y_m = 0.0
-heading_deg = 0.0
-[[wall]]
-id = "east"
-a_m = [4.05, -4.1]
-b_m = [4.05, 4.1]
-[[wall]]
-id = "north"
-a_m = [4.1, 4.05]
-b_m = [-4.1, 4.05]
-[[wall]]
-id = "west"
-a_m = [-4.05, 4.1]
-b_m = [-4.05, -4.1]
-[[wall]]
-id = "south"
-a_m = [-4.1, -4.05]
-b_m = [4.1, -4.05]
-"""
-
 
 def figure(
     value: float | None,
@@ -83,7 +59,7 @@ def figure(
 class _System:
     """The three processes, a console session, and the logs this benchmark reads."""
 
-    def __init__(self, group: ProcessGroup, logs: Path) -> None:
+    def __init__(self, group: ProcessGroup) -> None:
         from ipc1_control.client import Ipc1Client
         from link.bus import decode_truth
         from link.frames import Deframer, SonarScan
@@ -94,11 +70,9 @@ class _System:
         self.overrides = loopback_overrides("benchsystem")
         self.robot = load_robot(None, self.overrides)
         self.keys = Keys.of(self.robot.network)
-        world = logs / "room.toml"
-        world.write_text(ROOM)
         sets = [a for o in self.overrides for a in ("--set", o)]
         self.group = group
-        group.start_omnilab("sim", ["sim", "--world", str(world), *sets])
+        group.start_omnilab("sim", ["sim", "--world", "empty", *sets])  # the shipped 8 m room
         group.start_omnilab("ipc2", ["ipc2", *sets])
         group.start_omnilab("ipc1", ["ipc1", *sets])
         net = self.robot.network
@@ -142,14 +116,9 @@ class _System:
         return self.client.status() or {}
 
     def ready(self) -> bool:
-        s = self.status()
-        ages = [r["age_s"] for r in s.get("sonar", [])]
-        return (
-            bool(s.get("link", {}).get("up"))
-            and bool(ages)
-            and all(a is not None and a < 0.5 for a in ages)
-            and bool(self.truth)
-        )
+        from ipc1_control.client import sonar_fresh
+
+        return sonar_fresh(self.status()) and bool(self.truth)
 
     def edit(self, request: dict[str, Any]) -> None:
         replies = list(self.session.get(self.keys.sim_edit, payload=json.dumps(request), timeout=3))
@@ -485,7 +454,7 @@ def run(quick: bool) -> dict[str, Any]:
     # The load this ran under: the tick and latency tails are the OS scheduler's on a busy box.
     result: dict[str, Any] = {"load_average_1min_at_start": os.getloadavg()[0]}
     with tempfile.TemporaryDirectory() as tmp, ProcessGroup(Path(tmp) / "logs") as group:
-        system = _System(group, Path(tmp))
+        system = _System(group)
         try:
             t0 = time.monotonic()
             ticks = _TickSampler(system)

@@ -29,6 +29,21 @@ from link.keys import Keys
 DEFAULT_TIMEOUT_S = 2.0
 
 
+def sonar_fresh(report: dict[str, Any] | None, max_age_s: float = 0.5) -> bool:
+    """Whether a report shows the serial line up and a recent reading from every sonar.
+
+    The moment IPC-1 can see: scripts and tests wait for it before starting a mission, or the
+    mission would begin with a "cannot see" pause.
+    """
+    s = report or {}
+    ages = [r.get("age_s") for r in s.get("sonar", [])]
+    return (
+        bool(s.get("link", {}).get("up"))
+        and bool(ages)
+        and all(isinstance(a, (int, float)) and a < max_age_s for a in ages)
+    )
+
+
 class Ipc1Client:
     """Commands to IPC-1 and its latest report and events."""
 

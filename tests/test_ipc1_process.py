@@ -9,7 +9,7 @@ from typing import Any
 import zenoh
 from integration.harness import TruthLog, listening
 
-from ipc1_control.client import Ipc1Client
+from ipc1_control.client import Ipc1Client, sonar_fresh
 from link.keys import Keys
 from link.session import open_session
 from omnilab.launcher import ProcessGroup, wait_for
@@ -101,14 +101,9 @@ def test_mission_with_ipc2_and_the_serial_line_pauses_for_a_box_and_completes(
         truth = TruthLog(session, keys)
         try:
             # The line is up and IPC-2's scans reach IPC-1's sensor base (fresh readings).
-            def sonar_fresh() -> bool:
-                s = client.status() or {}
-                ages = [r["age_s"] for r in s.get("sonar", [])]
-                return bool(s.get("link", {}).get("up")) and all(
-                    a is not None and a < 0.5 for a in ages
-                )
-
-            assert wait_for(sonar_fresh, 30.0), f"{client.status()}\n{logs()}"
+            assert wait_for(lambda: sonar_fresh(client.status()), 30.0), (
+                f"{client.status()}\n{logs()}"
+            )
             # A box 1.05 m ahead (near face), in the way of a 1.5 m line.
             edit(
                 session,

@@ -24,7 +24,7 @@ from typing import Any
 
 import zenoh
 
-from ipc1_control.client import Ipc1Client
+from ipc1_control.client import Ipc1Client, sonar_fresh
 from link.bus import BusError, DriveState, Truth, decode_drive_state, decode_truth
 from link.faults import parse_link_faults
 from link.keys import Keys
@@ -223,13 +223,7 @@ class Stack:
         return self.client.status() or {}
 
     def sonar_fresh(self) -> bool:
-        s = self.status()
-        ages = [r["age_s"] for r in s.get("sonar", [])]
-        return (
-            bool(s.get("link", {}).get("up"))
-            and bool(ages)
-            and all(a is not None and a < 0.5 for a in ages)
-        )
+        return sonar_fresh(self.status())
 
     def _on_report(self, sample: zenoh.Sample) -> None:
         try:
