@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -98,6 +98,19 @@ class Amplifier:
     supply_voltage_v: float = spec(min=1.0, max=100.0, unit="V")
     max_duty: float = spec(0.95, min=0.05, max=1.0)  # saturation of |duty|
     watchdog_s: float = spec(0.05, min=0.002, max=10.0, unit="s")  # no command -> zero output
+    # IPC-1's side of the same contract: no new drive state for this long -> hold (zero duties,
+    # targets frozen where the wheels are, mission paused). 20 ms is 20 world ticks, so one late
+    # or lost sample never trips it, and it is shorter than the world's watchdog (50 ms), so
+    # IPC-1 knows the bus is quiet before the amplifiers cut the motors.
+    drive_timeout_s: float = spec(0.02, min=0.001, max=10.0, unit="s")
+
+    def check(self) -> None:
+        if self.drive_timeout_s >= self.watchdog_s:
+            raise FieldProblem(
+                "drive_timeout_s",
+                f"{self.drive_timeout_s} s must be shorter than watchdog_s ({self.watchdog_s} s): "
+                "IPC-1 must notice a quiet drive bus before the amplifiers cut the motors",
+            )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -286,6 +299,10 @@ class Network:
     console: str = spec("")  # the console only connects by default
     lease_s: float = spec(1.0, min=0.1, max=60.0, unit="s")
     zenoh_config: str = spec("")  # optional JSON5 file merged in (TLS, user/password auth)
+    # The drive bus between IPC-1 and the world: "shm", a shared-memory segment (world and IPC-1 on
+    # one machine, as the paper's interface cards on IPC-1's bus); "zenoh", two pub/sub streams
+    # (world and IPC-1 on different machines). docs/BUSES.md.
+    drive_bus: Literal["shm", "zenoh"] = spec("shm")
 
     @property
     def endpoints(self) -> dict[str, str]:
