@@ -21,6 +21,8 @@ from typing import Any
 
 from link.bus import (
     BusError,
+    DriveCommand,
+    DriveState,
     PingReading,
     decode_drive_command,
     decode_edit,
@@ -71,6 +73,7 @@ class WorldCore:
         self.counters = Counters()
         self.latest_cmd: bytes | None = None  # written by the Zenoh callback only
         self._applied: bytes | None = None
+        self._applied_cmd: DriveCommand | None = None  # tick_command's last object
         self._cmd_t = -math.inf  # world time the applied command was first seen [s]
         self.cmd_seq = 0
         self.state_seq = 0
@@ -87,12 +90,18 @@ class WorldCore:
             except BusError:
                 self.counters.bad_commands += 1
                 return
-            if len(cmd.duties) != self.plant.n:
-                self.counters.wrong_wheel_count += 1
-                return
-            self.plant.set_duties(cmd.duties)
-            self.cmd_seq = cmd.seq
-            self._cmd_t = self.plant.t
+            self._apply_command(cmd)
+        self._watch_command()
+
+    def _apply_command(self, cmd: DriveCommand) -> None:
+        if len(cmd.duties) != self.plant.n:
+            self.counters.wrong_wheel_count += 1
+            return
+        self.plant.set_duties(cmd.duties)
+        self.cmd_seq = cmd.seq
+        self._cmd_t = self.plant.t
+
+    def _watch_command(self) -> None:
         expired = self.plant.t - self._cmd_t > self.watchdog_s + 1e-9
         if expired:
             if not self.watchdog:
@@ -108,6 +117,26 @@ class WorldCore:
             self.state_seq = (self.state_seq + 1) & 0xFFFFFFFF
             state = self.plant.drive_state(self.state_seq, self.cmd_seq, self.watchdog)
         return encode_drive_state(state)
+
+    def tick_command(self, cmd: DriveCommand | None) -> DriveState:
+        """`tick` with the drive bus handed over as objects, for a bus inside one process.
+
+        `cmd` is the newest command (None before the first); a new object is applied as `tick`
+        applies a new payload (a non-finite duty counted and dropped as the decoder drops it),
+        with the same watchdog. No encode or decode: the virtual run's bus costs nothing per
+        tick; `tick()` stays for the buses that carry bytes.
+        """
+        with self.lock:
+            if cmd is not None and cmd is not self._applied_cmd:
+                self._applied_cmd = cmd
+                if all(map(math.isfinite, cmd.duties)):
+                    self._apply_command(cmd)
+                else:
+                    self.counters.bad_commands += 1
+            self._watch_command()
+            self.plant.step(self.period_s)
+            self.state_seq = (self.state_seq + 1) & 0xFFFFFFFF
+            return self.plant.drive_state(self.state_seq, self.cmd_seq, self.watchdog)
 
     def truth_payload(self) -> bytes:
         with self.lock:
