@@ -12,12 +12,16 @@ as fast as the CPU allows): on the virtual clock `step()` never waits.
 
 from __future__ import annotations
 
+import bisect
+import contextlib
+import math
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -33,13 +37,19 @@ class Clock(Protocol):
         """Return at (or just after) `deadline`."""
         ...
 
+    def wait_until(self, deadline: float, alarm: threading.Event) -> bool:
+        """Sleep until `deadline` or until `alarm` is set, whichever first; True if the alarm."""
+        ...
+
 
 class WallClock:
-    """The monotonic wall clock. Sleeps until shortly before a deadline, then spins the rest.
+    """The monotonic wall clock: sleeps until a deadline (an absolute-deadline nanosleep).
 
-    `spin_s` trades CPU for punctuality: with 0 the loop only sleeps (lateness p99 about 0.25 ms
-    on this kind of machine); with 0.0002 the last 200 us are spun (p99 about 0.04 ms) at the cost
-    of about a fifth of a core at 1 kHz. Pacing never spins a whole period.
+    The hosts only sleep: a tick thread under SCHED_FIFO (`Scheduler.run(realtime_priority=...)`)
+    wakes within tens of microseconds, and one without it has its timer slack cut to 1 ns. `spin_s`
+    (spin the last microseconds) is kept for benchmarks that compare: spinning 200 us of every
+    1 ms tick costs a fifth of a core, which a 2-core machine shared with a console, a test suite
+    and the user's own code cannot spare.
     """
 
     def __init__(self, spin_s: float = 0.0):
@@ -55,6 +65,10 @@ class WallClock:
         while time.monotonic() < deadline:
             pass
 
+    def wait_until(self, deadline: float, alarm: threading.Event) -> bool:
+        remaining = deadline - time.monotonic()
+        return remaining > 0 and alarm.wait(remaining)
+
 
 class VirtualClock:
     """A clock that only moves when told to: `sleep_until` jumps straight to the deadline."""
@@ -69,6 +83,10 @@ class VirtualClock:
         if deadline > self._t:
             self._t = deadline
 
+    def wait_until(self, deadline: float, alarm: threading.Event) -> bool:
+        """No other thread runs on a virtual time line: nothing can ring while it jumps."""
+        return False
+
     def advance(self, dt: float) -> None:
         self._t += dt
 
@@ -79,13 +97,17 @@ class EventFlag:
     Setting it is one lock-free store; it never blocks the setter.
     """
 
-    __slots__ = ("_set",)
+    __slots__ = ("_set", "_waker")
 
     def __init__(self) -> None:
         self._set = False
+        self._waker: threading.Event | None = None  # a sleeping sparse scheduler's alarm
 
     def set(self) -> None:
         self._set = True
+        waker = self._waker
+        if waker is not None:
+            waker.set()
 
     def take(self) -> bool:
         """Return whether the flag was set, clearing it."""
@@ -119,41 +141,70 @@ class _Task:
     every: int = 1  # base ticks between runs (periodic)
     offset: int = 0
     flag: EventFlag | None = None  # event-triggered when set
+    # Sparse schedulers only: the clock time from which the task next has work (-inf: every
+    # tick it is due on, inf: none until an event or another task gives it some).
+    next_due: Callable[[], float] | None = None
     runs: int = 0
     errors: int = 0
     worst_s: float = 0.0
 
 
+# Upper edges of the lateness histogram's buckets [us]; the last bucket holds the rest. The
+# targets (100 us on a quiet machine, 500 us beside a CPU-bound process, the 1 ms tick) are edges.
+LATE_EDGES_US: tuple[float, ...] = (
+    5, 10, 20, 30, 50, 75, 100, 150, 200, 300, 500, 750, 1000,
+    1500, 2000, 3000, 5000, 10000, 20000, 50000, 100000,
+)  # fmt: skip
+
+
 @dataclass
 class TickStats:
-    """Lateness of tick starts past their deadline, and overruns."""
+    """Lateness of tick starts past their deadline, and overruns.
+
+    Two views: the last 4096 ticks (percentiles for the report) and, since the start, a
+    histogram of lateness on fixed edges plus totals, so that a benchmark can take two reports
+    and get the lateness of the whole window between them, not only of its last seconds.
+    """
 
     ticks: int = 0
-    overruns: int = 0  # ticks that ended after the next tick's deadline (missed deadlines)
+    overruns: int = 0  # ticks that ended after the next tick's deadline, plus ticks skipped
     resyncs: int = 0  # times the schedule fell so far behind it restarted from now
+    skipped_ticks: int = 0  # ticks never run because of a resync (counted in overruns too)
     task_errors: int = 0
+    late_max_s_total: float = 0.0
     lateness_s: np.ndarray = field(default_factory=lambda: np.zeros(4096))
     busy_s: np.ndarray = field(default_factory=lambda: np.zeros(4096))
+    late_hist: list[int] = field(default_factory=lambda: [0] * (len(LATE_EDGES_US) + 1))
 
     def record(self, lateness: float, busy: float) -> None:
         i = self.ticks % self.lateness_s.size
         self.lateness_s[i] = lateness
         self.busy_s[i] = busy
         self.ticks += 1
+        self.late_hist[bisect.bisect_left(LATE_EDGES_US, lateness * 1e6)] += 1
+        if lateness > self.late_max_s_total:
+            self.late_max_s_total = lateness
 
-    def summary(self) -> dict[str, float]:
-        """Recent lateness percentiles [s] and overrun counts, for the report."""
+    def summary(self) -> dict[str, Any]:
+        """Recent lateness percentiles [s], overrun counts and the whole-run histogram."""
         n = min(self.ticks, self.lateness_s.size)
+        whole: dict[str, Any] = {
+            "skipped_ticks": self.skipped_ticks,
+            "late_max_s_total": self.late_max_s_total,
+            "late_hist_edges_us": list(LATE_EDGES_US),
+            "late_hist": list(self.late_hist),
+        }
         if n == 0:
             return {
                 "ticks": 0,
-                "overruns": 0,
-                "resyncs": 0,
+                "overruns": self.overruns,
+                "resyncs": self.resyncs,
                 "late_p50_s": 0.0,
                 "late_p99_s": 0.0,
                 "late_max_s": 0.0,
                 "busy_p99_s": 0.0,
                 "task_errors": 0,
+                **whole,
             }
         late = self.lateness_s[:n]
         p50, p99 = np.percentile(late, [50, 99])
@@ -166,6 +217,7 @@ class TickStats:
             "late_max_s": float(late.max()),
             "busy_p99_s": float(np.percentile(self.busy_s[:n], 99)),
             "task_errors": self.task_errors,
+            **whole,
         }
 
 
@@ -174,6 +226,12 @@ class Scheduler:
 
     `timer` measures each task's cost (`task_stats` worst_s): the CPU's perf_counter by default;
     a virtual-clock run passes the virtual clock's `now` so its reports stay deterministic.
+
+    `sparse=True` is for a host with nothing to do on most ticks (IPC-2 fires a group every
+    ~30 ms): ticks with no task due are not run at all. The scheduler sleeps until the first tick
+    at which a periodic task is due or a task's `next_due()` time falls, or until an event flag is
+    set, and then runs that tick of the same grid, so every task sees the tick times it would
+    have seen on a dense schedule.
     """
 
     def __init__(
@@ -184,6 +242,7 @@ class Scheduler:
         max_catchup_ticks: int = 20,
         on_error: Callable[[str, BaseException], None] | None = None,
         timer: Callable[[], float] = time.perf_counter,
+        sparse: bool = False,
     ):
         if tick_s <= 0:
             raise ValueError("tick_s must be positive")
@@ -192,6 +251,8 @@ class Scheduler:
         self.max_catchup_ticks = max_catchup_ticks
         self.on_error = on_error
         self._timer = timer
+        self.sparse = sparse
+        self._waker = threading.Event() if sparse else None
         self.stats = TickStats()
         self._tasks: list[_Task] = []
         self._tick = 0
@@ -200,15 +261,33 @@ class Scheduler:
 
     # -- registration -------------------------------------------------------------------------
     def add_periodic(
-        self, name: str, period_s: float, fn: TaskFn, *, priority: int, offset_ticks: int = 0
+        self,
+        name: str,
+        period_s: float,
+        fn: TaskFn,
+        *,
+        priority: int,
+        offset_ticks: int = 0,
+        next_due: Callable[[], float] | None = None,
     ) -> None:
+        """A task every `period_s`; on a sparse scheduler `next_due` says when it has work."""
         every = round(period_s / self.tick_s)
         if every < 1 or abs(every * self.tick_s - period_s) > 1e-9 * max(1.0, period_s):
             raise ValueError(f"task {name}: period {period_s} s is not a whole number of ticks")
-        self._add(_Task(name=name, fn=fn, priority=priority, every=every, offset=offset_ticks))
+        self._add(
+            _Task(
+                name=name,
+                fn=fn,
+                priority=priority,
+                every=every,
+                offset=offset_ticks,
+                next_due=next_due if self.sparse else None,
+            )
+        )
 
     def add_event(self, name: str, fn: TaskFn, *, priority: int) -> EventFlag:
         flag = EventFlag()
+        flag._waker = self._waker
         self._add(_Task(name=name, fn=fn, priority=priority, flag=flag))
         return flag
 
@@ -250,6 +329,8 @@ class Scheduler:
                     continue
             elif task.every != 1 and (index - task.offset) % task.every != 0:
                 continue
+            elif task.next_due is not None and task.next_due() > deadline + 1e-9:
+                continue  # sparse: nothing for it to do yet
             started = timer()
             try:
                 task.fn(tick)
@@ -264,9 +345,58 @@ class Scheduler:
                 task.worst_s = spent
         self._tick = index + 1
 
-    def step(self) -> None:
-        """Wait for the next deadline, then run that tick's tasks."""
+    def _next_index(self, index: int) -> int:
+        """Sparse: the first tick from `index` on at which some task is due (events aside)."""
+        if self._start is None:
+            return index
+        best = index + max(1, round(1.0 / self.tick_s))  # wake at least once a second
+        start, tick_s = self._start, self.tick_s
+        for task in self._tasks:
+            if task.flag is not None:
+                if task.flag.is_set:
+                    return index
+                continue
+            if task.next_due is not None:
+                due = task.next_due()
+                if due == math.inf:
+                    continue
+                k = max(index, math.ceil((due - start) / tick_s - 1e-6))
+            else:
+                k = index
+            if task.every != 1:  # the first run of its own grid at or after k
+                k += (task.offset - k) % task.every
+            if k < best:
+                best = k
+                if k == index:
+                    return index
+        return best
+
+    def _sleep_sparse(self, index: int, limit: int | None = None) -> int:
+        """Sleep until the next tick with work, or an event flag; return the tick to run."""
+        waker, clock = self._waker, self.clock
+        assert waker is not None  # sparse schedulers have one
+        waker.clear()  # before looking at the flags: one set after the look wakes the wait
+        target = self._next_index(index)
+        if limit is not None:
+            target = min(target, limit)
+        if not clock.wait_until(self.deadline(target), waker):
+            return target
+        # An interrupt came first: serve it at the next tick of the grid, as a dense schedule.
+        early = math.ceil((clock.now() - self.deadline(0)) / self.tick_s - 1e-9)
+        return min(max(index, early), target)
+
+    def step(self, *, before: int | None = None) -> None:
+        """Wait for the next deadline, then run that tick's tasks.
+
+        `before`: a sparse schedule whose next work falls at or after this tick index returns
+        with the tick set there instead (the end of a `run(duration_s=...)`).
+        """
         clock, index = self.clock, self._tick
+        if self._waker is not None:
+            index = self._sleep_sparse(index, before)
+            if before is not None and index >= before:
+                self._tick = before
+                return
         deadline = self.deadline(index)
         clock.sleep_until(deadline)
         woke = clock.now()
@@ -279,8 +409,11 @@ class Scheduler:
             behind = int((done - deadline) / self.tick_s)
             if behind > self.max_catchup_ticks:
                 # Too far behind to catch up: restart the time line from now, keep tick indices.
+                # The ticks given up are missed deadlines too: count them as overruns.
                 self._start = done - self._tick * self.tick_s
                 self.stats.resyncs += 1
+                self.stats.skipped_ticks += behind
+                self.stats.overruns += behind
 
     def run(
         self,
@@ -288,37 +421,114 @@ class Scheduler:
         duration_s: float | None = None,
         until: Callable[[], bool] | None = None,
         max_ticks: int | None = None,
+        realtime_priority: int | None = None,
     ) -> None:
-        """Step until stopped, `duration_s` of clock time passed, `until()` or `max_ticks`."""
-        first = self._tick
-        end = None if duration_s is None else self.deadline(self._tick) + duration_s
-        while not self._stop.is_set():
-            if max_ticks is not None and self._tick - first >= max_ticks:
-                break
-            if end is not None and self.deadline(self._tick) >= end - 1e-12:
-                break
-            if until is not None and until():
-                break
-            self.step()
+        """Step until stopped, `duration_s` of clock time passed, `until()` or `max_ticks`.
+
+        With `realtime_priority` the calling thread (the tick thread, and only it) asks for
+        SCHED_FIFO for the run (`realtime_thread`) and gives it back at the end.
+        """
+        restore = enter_realtime(realtime_priority) if realtime_priority is not None else None
+        try:
+            first = self._tick
+            end = None if duration_s is None else self.deadline(self._tick) + duration_s
+            end_index = (
+                None if duration_s is None else first + math.ceil(duration_s / self.tick_s - 1e-9)
+            )
+            while not self._stop.is_set():
+                if max_ticks is not None and self._tick - first >= max_ticks:
+                    break
+                if end is not None and self.deadline(self._tick) >= end - 1e-12:
+                    break
+                if until is not None and until():
+                    break
+                self.step(before=end_index)
+        finally:
+            if restore is not None:
+                restore()
 
     def stop(self) -> None:
         """Ask `run` to return after the current tick (safe from any thread or signal)."""
         self._stop.set()
+        if self._waker is not None:
+            self._waker.set()
 
     @property
     def stopping(self) -> bool:
         return self._stop.is_set()
 
 
-def try_realtime(priority: int = 50) -> str:
-    """Ask Linux for SCHED_FIFO at `priority`; return a one-line message of what happened.
+# -- real-time scheduling of the tick thread ------------------------------------------------------
 
-    Needs root, CAP_SYS_NICE or an rtprio limit; without them the loop runs normally.
+_PR_SET_TIMERSLACK = 29  # linux/prctl.h
+REALTIME_SWITCH_INTERVAL_S = 0.0002  # how long another thread may keep the GIL from the tick
+
+
+def _set_timer_slack(ns: int) -> bool:
+    """Cut this thread's timer slack (default 50 us: every sleep may end that much late)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return bool(libc.prctl(_PR_SET_TIMERSLACK, ns, 0, 0, 0) == 0)
+    except (OSError, AttributeError):
+        return False
+
+
+realtime_status = "not asked"  # the last outcome of enter_realtime, for the hosts' logs
+
+
+def enter_realtime(priority: int) -> Callable[[], None]:
+    """SCHED_FIFO at `priority` for the calling thread only; returns how to undo it.
+
+    Only the tick thread asks: Zenoh's threads and any thread started later by the tick thread
+    (SCHED_RESET_ON_FORK) stay at normal priority, so no real-time thread ever waits for a
+    normal one to give back the GIL for long; the interpreter's switch interval is cut to
+    `REALTIME_SWITCH_INTERVAL_S` so that a thread holding the GIL hands it over soon. Without
+    root, CAP_SYS_NICE or an rtprio limit (or with OMNILAB_NO_REALTIME set) the thread runs at
+    normal priority with a 1 ns timer slack. `realtime_status` says which happened.
     """
+    global realtime_status
+    old_interval = sys.getswitchinterval()
+    sys.setswitchinterval(min(old_interval, REALTIME_SWITCH_INTERVAL_S))
+    _set_timer_slack(1)
+    policy = None
+    if os.environ.get("OMNILAB_NO_REALTIME"):
+        realtime_status = "real-time scheduling disabled by OMNILAB_NO_REALTIME (timer slack 1 ns)"
+    else:
+        try:
+            policy = os.sched_getscheduler(0), os.sched_getparam(0)
+            os.sched_setscheduler(
+                0,
+                os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0),
+                os.sched_param(priority),
+            )
+            realtime_status = f"tick thread at SCHED_FIFO priority {priority}"
+        except (AttributeError, PermissionError, OSError) as exc:
+            policy = None
+            realtime_status = (
+                f"tick thread without real-time priority ({exc.__class__.__name__}: {exc}; "
+                "timer slack 1 ns)"
+            )
+
+    def restore() -> None:
+        sys.setswitchinterval(old_interval)
+        if policy is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, policy[0], policy[1])
+
+    return restore
+
+
+def try_realtime(priority: int = 50) -> str:
+    """Whether real-time scheduling can be had, without taking it (the tick thread takes it
+    in `Scheduler.run(realtime_priority=...)`); a one-line message for the host's log."""
     if os.environ.get("OMNILAB_NO_REALTIME"):
         return "real-time scheduling disabled by OMNILAB_NO_REALTIME"
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (AttributeError, PermissionError, OSError) as exc:
-        return f"running without real-time priority ({exc.__class__.__name__}: {exc})"
-    return f"running with SCHED_FIFO priority {priority}"
+        lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+    except (AttributeError, OSError) as exc:
+        return f"no SCHED_FIFO here ({exc})"
+    if not lo <= priority <= hi:
+        return f"SCHED_FIFO priority {priority} outside {lo}..{hi}"
+    return f"the tick thread will ask for SCHED_FIFO priority {priority}"

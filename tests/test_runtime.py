@@ -163,3 +163,90 @@ def test_stop_from_another_thread_ends_run():
     started = time.monotonic()
     sched.run(duration_s=10.0)
     assert time.monotonic() - started < 5.0
+
+
+def test_whole_run_histogram_counts_every_tick_in_its_lateness_bucket():
+    clock = VirtualClock()
+    sched = Scheduler(clock, 0.001)
+    # Tick 3 takes 2.5 ms: tick 4 (deadline 4 ms) starts at 5.5 ms, 1.5 ms late; tick 5
+    # (deadline 5 ms) starts at 5.5 ms too, 0.5 ms late; every other tick starts on time.
+    sched.add_periodic(
+        "slow", 0.001, lambda t: clock.advance(0.0025) if t.index == 3 else None, priority=1
+    )
+    sched.run(max_ticks=10)
+    s = sched.stats.summary()
+    edges, hist = s["late_hist_edges_us"], s["late_hist"]
+    assert len(hist) == len(edges) + 1 and sum(hist) == 10
+    assert hist[0] == 8  # on time: the first bucket (<= 5 us)
+    assert hist[edges.index(1500)] == 1  # 1500 us: the bucket with upper edge 1500 us
+    assert hist[edges.index(500)] == 1  # 500 us
+    assert s["late_max_s_total"] == pytest.approx(0.0015)
+
+
+def test_a_resync_counts_the_ticks_it_gives_up_as_overruns():
+    clock = VirtualClock()
+    sched = Scheduler(clock, 0.001, max_catchup_ticks=20)
+    sched.add_periodic(
+        "stall", 0.001, lambda t: clock.advance(0.5) if t.index == 2 else None, priority=1
+    )
+    sched.run(max_ticks=6)
+    # Tick 2 ends at 2 ms + 500 ms: 500 ticks behind its deadline, beyond the 20 it may catch
+    # up, so the time line restarts and those 500 ticks are never run: 500 missed deadlines,
+    # plus tick 2's own overrun.
+    assert sched.stats.skipped_ticks == 500
+    assert sched.stats.overruns == 501
+
+
+def test_sparse_schedule_runs_only_ticks_with_work_on_the_same_grid():
+    clock = VirtualClock()
+    sched = Scheduler(clock, 0.001, sparse=True)
+    due = {"t": 0.0125}  # the next piece of work: 12.5 ms -> first grid tick at or after: 13
+    seen: list[tuple[int, float]] = []
+
+    def work(tick: Tick) -> None:
+        seen.append((tick.index, tick.t))
+        due["t"] = tick.t + 0.029  # next in 29 ms (a listening window)
+
+    sched.add_periodic("work", 0.001, work, priority=1, next_due=lambda: due["t"])
+    beats: list[int] = []
+    sched.add_periodic("beat", 0.100, lambda t: beats.append(t.index), priority=2, offset_ticks=1)
+    sched.run(duration_s=0.1)
+    # 13, then every 29 ticks: 42, 71, 100 is past the 100 ms run; the beat at 1 only.
+    assert [i for i, _ in seen] == [13, 42, 71]
+    assert all(t == pytest.approx(i * 0.001, abs=1e-12) for i, t in seen)
+    assert beats == [1]
+    assert sched.stats.ticks == 4  # four ticks run out of a hundred
+
+
+def test_sparse_schedule_wakes_for_an_interrupt_at_the_next_tick():
+    sched = Scheduler(WallClock(), 0.001, sparse=True)
+    served: list[float] = []
+    flag = sched.add_event("rx", lambda t: served.append(time.monotonic()), priority=1)
+    sched.add_periodic("idle", 1.0, lambda t: None, priority=2, offset_ticks=999)
+    set_at: list[float] = []
+
+    def interrupt() -> None:
+        set_at.append(time.monotonic())
+        flag.set()
+
+    setter = threading.Timer(0.05, interrupt)
+    setter.start()
+    try:
+        sched.run(until=lambda: bool(served), duration_s=2.0)
+    finally:
+        setter.cancel()
+    assert served and set_at
+    # Served at the first tick after the flag: far sooner than the idle task's 1 s (the bound
+    # here is generous for a loaded machine; the latency itself is a benchmark figure).
+    assert served[0] - set_at[0] < 0.5
+    assert sched.stats.ticks <= 3  # the tick of the interrupt (and the idle task's first)
+
+
+def test_realtime_run_gives_the_policy_back():
+    import os
+
+    sched = Scheduler(VirtualClock(), 0.001)
+    sched.add_periodic("t", 0.001, lambda t: None, priority=1)
+    before = os.sched_getscheduler(0)
+    sched.run(max_ticks=3, realtime_priority=10)
+    assert os.sched_getscheduler(0) == before
