@@ -24,7 +24,17 @@ from typing import Any
 from bench import machine
 
 # In order of cost: the in-process cores first, the real-process runs last.
-ALL = ("planning", "servo_step", "ipc1_tick", "sim", "link", "sonar", "virtual", "system")
+ALL = (
+    "planning",
+    "servo_step",
+    "ipc1_tick",
+    "sim",
+    "link",
+    "sonar",
+    "virtual",
+    "system",
+    "platform",
+)
 
 
 def run_one(name: str, quick: bool) -> dict[str, Any]:
