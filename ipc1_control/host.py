@@ -6,7 +6,9 @@ task, run when the line's receive interrupt sets its flag), the drive bus, and t
 tasks in the paper's priority order (executive.py lists them).
 
 Threads: the scheduler (main thread) runs every task; Zenoh callbacks only store (drive/state:
-one reference store) or queue (ipc1/cmd: validated, then queued for the next tick). The command
+one reference store) or queue (ipc1/cmd: validated, then queued for the next tick); on the
+shared-memory drive bus (`network.drive_bus = "shm"`, the default) there is no drive callback at
+all: the servo task reads and writes the segment itself. The command
 queryable keeps the Query object: the reply is sent from the scheduler thread once the command
 has been applied or refused, and the query is dropped (finalised) right after.
 """
@@ -72,6 +74,54 @@ class ZenohDriveBus:
                 thing.undeclare()
 
 
+class ShmDriveBus:
+    """The drive bus in shared memory (link/shm_bus.py): world and IPC-1 on one machine.
+
+    Read and written by the servo task itself: no callback, no thread, no network. The segment
+    is the world's; until it appears (IPC-1 may start first) duties are dropped and counted, and
+    `latest_state` keeps trying to open it every 100 ticks.
+    """
+
+    def __init__(self, robot: Robot):
+        from link.shm_bus import ShmDriveUser, segment_path
+
+        self._user = ShmDriveUser(segment_path(robot.network))
+        self._state: DriveState | None = None
+        self.bad_states = 0
+        self.seq = 0
+
+    @property
+    def connected(self) -> bool:
+        return self._user.connected
+
+    @property
+    def torn_reads(self) -> int:
+        return self._user.torn_reads
+
+    def send_duties(self, duties: Sequence[float], t_s: float) -> None:
+        self.seq = (self.seq + 1) & 0xFFFFFFFF
+        self._user.send_command(encode_drive_command(DriveCommand(self.seq, t_s, tuple(duties))))
+
+    def latest_state(self) -> DriveState | None:
+        raw = self._user.latest_state()
+        if raw is not None:
+            try:
+                self._state = decode_drive_state(raw)
+            except BusError:
+                self.bad_states += 1  # count and drop: the last good state stays
+        return self._state
+
+    def close(self) -> None:
+        self._user.close()
+
+
+def open_drive_bus(robot: Robot, session: zenoh.Session, keys: Keys) -> ShmDriveBus | ZenohDriveBus:
+    """The drive bus `network.drive_bus` names: "shm" on one machine, "zenoh" across machines."""
+    if robot.network.drive_bus == "shm":
+        return ShmDriveBus(robot)
+    return ZenohDriveBus(session, keys)
+
+
 def run_ipc1(
     robot: Robot,
     *,
@@ -111,7 +161,7 @@ def run_ipc1(
         endpoint.on_state_change = lambda state, reason: say(f"link {state}: {reason}")
         link = LinkControl(session, keys, endpoint)
         closers.append(link)
-        drive = ZenohDriveBus(session, keys)
+        drive = open_drive_bus(robot, session, keys)
         closers.append(drive)
         status_pub = session.declare_publisher(keys.ipc1_status)
         events_pub = session.declare_publisher(keys.ipc1_events)
@@ -170,7 +220,7 @@ def run_ipc1(
             f"robot '{robot.name}' id {robot.network.robot_id} on {robot.network.ipc1}: "
             f"servo {1 / robot.rates.servo_period_s:.0f} Hz, kinematics every "
             f"{robot.rates.ticks(robot.rates.kinematics_period_s)} ticks, controller "
-            f"'{robot.servo.controller}'"
+            f"'{robot.servo.controller}', drive bus {robot.network.drive_bus}"
         )
         sched.run(duration_s=duration_s)
         final = {

@@ -58,6 +58,11 @@ class Keys:
     def sim_edit(self) -> str:
         return self._k("sim/edit")
 
+    @property
+    def sim_status(self) -> str:
+        """The world's 1 Hz status: tick lateness, counters, which drive bus."""
+        return self._k("sim/status")
+
     # IPC-1
     @property
     def ipc1_status(self) -> str:

@@ -6,10 +6,16 @@ physics task decodes it at the next tick. Queryables (sonar/ping, sim/world, sim
 plant's lock briefly, so a ping always sees one consistent world, never one half-stepped.
 The watchdog counts in world time: a command not renewed within amplifier.watchdog_s zeroes the
 amplifiers, like the hardware watchdog of a PWM amplifier.
+
+The drive bus is a `WorldDriveBus`, chosen by `network.drive_bus`: shared memory
+(`link/shm_bus.py`, read and written by the physics task itself, no thread, no network) when IPC-1
+shares the machine, or Zenoh's `drive/cmd` / `drive/state` when it does not. Either way the physics
+task takes the newest command, steps, and publishes the state; `WorldCore` never knows which.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import signal
@@ -17,7 +23,7 @@ import sys
 import threading
 from dataclasses import dataclass
 from types import FrameType
-from typing import Any
+from typing import Any, Protocol
 
 from link.bus import (
     BusError,
@@ -218,6 +224,94 @@ def _num(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
+class WorldDriveBus(Protocol):
+    """The drive bus as the world sees it: the newest command in, its state out, each tick."""
+
+    name: str  # "shm" or "zenoh", as in network.drive_bus
+
+    def latest_command(self) -> bytes | None:
+        """The newest drive/cmd payload since the last call, or None (never blocks)."""
+        ...
+
+    def publish_state(self, payload: bytes) -> None:
+        """Hand this tick's drive/state payload to IPC-1 (never blocks)."""
+        ...
+
+    @property
+    def torn_reads(self) -> int:
+        """Reads that found the writer mid-sample every retry (shm only; 0 on Zenoh)."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class ShmWorldDriveBus:
+    """The world's end of the shared-memory drive bus: owns (creates, unlinks) the segment."""
+
+    name = "shm"
+
+    def __init__(self, robot: Robot):
+        from link.shm_bus import ShmDriveOwner, segment_path
+
+        self._owner = ShmDriveOwner(segment_path(robot.network))
+        self.path = self._owner.path
+        self.reinitialised = self._owner.reinitialised
+        self.latest_command = self._owner.latest_command  # bound: no extra call per tick
+        self.publish_state = self._owner.publish_state
+
+    @property
+    def torn_reads(self) -> int:
+        return self._owner.torn_reads
+
+    def close(self) -> None:
+        self._owner.close()
+
+
+class ZenohWorldDriveBus:
+    """`drive/cmd` in (the callback only stores the payload), `drive/state` out."""
+
+    name = "zenoh"
+
+    def __init__(self, session: Any, keys: Keys):
+        import zenoh
+
+        self._latest: bytes | None = None
+        self._taken: bytes | None = None
+        self._pub = session.declare_publisher(
+            keys.drive_state, express=True, congestion_control=zenoh.CongestionControl.DROP
+        )
+
+        def on_cmd(sample: zenoh.Sample) -> None:
+            self._latest = sample.payload.to_bytes()  # the only work: store it
+
+        self._sub = session.declare_subscriber(keys.drive_cmd, on_cmd)
+        self.torn_reads = 0
+
+    def latest_command(self) -> bytes | None:
+        raw = self._latest
+        if raw is None or raw is self._taken:
+            return None
+        self._taken = raw
+        return raw
+
+    def publish_state(self, payload: bytes) -> None:
+        self._pub.put(payload)
+
+    def close(self) -> None:
+        import zenoh
+
+        for thing in (self._sub, self._pub):
+            with contextlib.suppress(zenoh.ZError):
+                thing.undeclare()
+
+
+def open_world_drive_bus(robot: Robot, session: Any, keys: Keys) -> WorldDriveBus:
+    """The drive bus `network.drive_bus` names (the robot description validated the choice)."""
+    if robot.network.drive_bus == "shm":
+        return ShmWorldDriveBus(robot)
+    return ZenohWorldDriveBus(session, keys)
+
+
 def run_world(
     robot: Robot,
     world: World,
@@ -257,9 +351,6 @@ def run_world(
     declared: list[Any] = []
     try:
 
-        def on_cmd(sample: zenoh.Sample) -> None:
-            core.latest_cmd = sample.payload.to_bytes()  # the only work: store it
-
         def on_ping(query: zenoh.Query) -> None:
             ok, reply = core.handle_ping(query.payload.to_bytes() if query.payload else b"")
             if ok:
@@ -275,23 +366,42 @@ def run_world(
                 keys.sim_edit, core.handle_edit(query.payload.to_bytes() if query.payload else b"")
             )
 
-        state_pub = session.declare_publisher(
-            keys.drive_state, express=True, congestion_control=zenoh.CongestionControl.DROP
-        )
+        drive = open_world_drive_bus(robot, session, keys)
+        declared.append(drive)
+        if isinstance(drive, ShmWorldDriveBus) and drive.reinitialised:
+            say(f"drive bus segment {drive.path} from an earlier run {drive.reinitialised}")
         truth_pub = session.declare_publisher(keys.sim_truth)
-        declared += [state_pub, truth_pub]
-        declared.append(session.declare_subscriber(keys.drive_cmd, on_cmd))
+        status_pub = session.declare_publisher(keys.sim_status)
+        declared += [truth_pub, status_pub]
         declared.append(session.declare_queryable(keys.sonar_ping, on_ping))
         declared.append(session.declare_queryable(keys.sim_world, on_world))
         declared.append(session.declare_queryable(keys.sim_edit, on_edit))
         token = session.liveliness().declare_token(keys.alive("world"))
         declared.append(token)
 
+        take, publish = drive.latest_command, drive.publish_state
+
         def physics(_tick: Tick) -> None:
-            state_pub.put(core.tick())
+            raw = take()
+            if raw is not None:
+                core.latest_cmd = raw
+            publish(core.tick())
 
         def truth(_tick: Tick) -> None:
             truth_pub.put(core.truth_payload())
+
+        def sim_status(_tick: Tick) -> None:
+            status_pub.put(
+                json.dumps(
+                    {
+                        "t": core.plant.t,
+                        "scheduler": sched.stats.summary(),
+                        "counters": vars(core.counters),
+                        "drive_bus": drive.name,
+                        "drive_torn_reads": drive.torn_reads,
+                    }
+                )
+            )
 
         def status(_tick: Tick) -> None:
             s = sched.stats.summary()
@@ -302,12 +412,13 @@ def run_world(
 
         sched.add_periodic("physics", robot.rates.physics_period_s, physics, priority=0)
         sched.add_periodic("truth", robot.rates.truth_period_s, truth, priority=1)
+        sched.add_periodic("sim-status", 1.0, sim_status, priority=8, offset_ticks=2)
         sched.add_periodic("status", 10.0, status, priority=9, offset_ticks=1)
 
         say(
             f"world '{world.name}' robot '{robot.name}' id {robot.network.robot_id} "
             f"on {robot.network.world}, {1 / robot.rates.physics_period_s:.0f} Hz, "
-            f"{core.plant.substeps} substeps"
+            f"{core.plant.substeps} substeps, drive bus {drive.name}"
         )
         sched.run(duration_s=duration_s)
         stats: dict[str, Any] = {

@@ -45,7 +45,9 @@ def test_world_process_drives_reports_and_pings_over_zenoh(
     processes: ProcessGroup, net_overrides: list[str], net_robot: Robot
 ) -> None:
     keys = Keys.of(net_robot.network)
-    args = ["sim", *[arg for o in net_overrides for arg in ("--set", o)]]
+    # This test plays IPC-1 over Zenoh's drive/cmd and drive/state (the shm bus has its own tests).
+    overrides = [*net_overrides, "network.drive_bus=zenoh"]
+    args = ["sim", *[arg for o in overrides for arg in ("--set", o)]]
     child = processes.start_omnilab("sim", args)
     session = open_session(net_robot.network, "ipc1")
     lock = threading.Lock()

@@ -163,7 +163,9 @@ class Stack:
     ) -> Stack:
         """Start the processes, open the console, and wait until IPC-1 runs on the world's
         drive states (and, with IPC-2, the line is up with fresh sonar in the sensor base)."""
-        self.overrides = [*self.net_overrides, *sets]
+        # The drive log listens to drive/state on Zenoh: that needs the Zenoh drive bus.
+        extra = ["network.drive_bus=zenoh"] if drive_log else []
+        self.overrides = [*self.net_overrides, *extra, *sets]
         self.robot = load_robot(None, self.overrides)
         if world is not None:
             self.world_path = self.tmp_path / "world.toml"
