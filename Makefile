@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: run test lint typecheck unit bench clean tools
+.PHONY: run test test-busy lint typecheck unit bench clean tools
 
 # The console's end-to-end test drives `omnilab up` in tmux, as a person would; install it from
 # the system's packages if it is missing (as root, e.g. in CI), or say how.
@@ -37,6 +37,14 @@ unit: $(STAMP) tools
 	$(BIN)/pytest $(PYTEST_ARGS)
 
 test: lint typecheck unit
+
+# The unit step of `make test` with one CPU-bound process beside it (issue #11: the suite must
+# pass on a loaded 2-core machine too). The hog starts first and is killed on any exit (trap).
+test-busy: $(STAMP) tools
+	@$(BIN)/python -c "while True: pass" & hog=$$!; \
+	trap 'kill $$hog 2>/dev/null || true' EXIT; trap 'exit 130' INT TERM HUP; \
+	echo "make test-busy: CPU-bound process $$hog beside the tests"; \
+	$(BIN)/pytest $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(BIN)/python -m bench
