@@ -128,7 +128,11 @@ def cpu_window(
 
 # -- tick lateness over a window, from two report snapshots ------------------------------------
 def _edges_us(raw: Sequence[Any]) -> list[float]:
-    """Bucket upper edges [us]; null, inf or a huge last edge is the overflow bucket (inf)."""
+    """Bucket upper edges [us]; null, inf or a huge last edge is the overflow bucket (inf).
+
+    TickStats.summary() lists the finite edges only, with one more count than edges (the last
+    bucket holds everything above the last edge); window_lateness appends its inf edge.
+    """
     out = []
     for e in raw:
         v = math.inf if e is None else float(e)
@@ -176,6 +180,8 @@ def window_lateness(
         "resyncs": int(end.get("resyncs", 0)) - int(start.get("resyncs", 0)),
         "task_errors": int(end.get("task_errors", 0)) - int(start.get("task_errors", 0)),
     }
+    if "realtime" in end:  # how the host's tick thread is scheduled (Scheduler.run)
+        out["realtime"] = end["realtime"]
     if elapsed_s and elapsed_s > 0:
         out["ticks_per_expected"] = ticks / (elapsed_s / period_s)
     if task is not None:
@@ -193,6 +199,8 @@ def window_lateness(
         counts = [
             int(b) - int(a) for a, b in zip(start["late_hist"], end["late_hist"], strict=True)
         ]
+        if len(counts) == len(edges) + 1:  # only the finite edges are listed: the rest is inf
+            edges.append(math.inf)
         out["source"] = "window (whole-run histogram difference)"
         out["late_hist_edges_us"] = [None if math.isinf(e) else e for e in edges]
         out["late_hist"] = counts
@@ -564,6 +572,9 @@ def _measure(platform: _Platform, phase: str, busy: int, window_s: float) -> dic
         for s, (arrived, report) in ((sa, a), (sb, b)):  # the host's clock, else arrival here
             s.setdefault("t", report.get("t", arrived))
         ticks[host] = window_lateness(sa, sb, period_s=period[host], task=MAIN_TASK.get(host))
+        edges = ticks[host].pop("late_hist_edges_us", None)
+        if edges is not None:  # the same for every host and phase: written once
+            out["late_hist_edges_us"] = edges
     out["ticks"] = ticks
     out["safety"] = mon.between(t0, t_end)
     out["driver_error"] = driver.error

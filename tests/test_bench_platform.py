@@ -93,6 +93,31 @@ def test_a_report_without_the_histogram_gives_its_recent_figures_marked_so() -> 
     assert w["ticks_per_expected"] == pytest.approx(1.0)  # 2000 ticks in 2 s at 1 ms
 
 
+def test_window_of_the_runtimes_own_summaries() -> None:
+    """The shape TickStats.summary() really writes: finite edges only, one more count."""
+    from omnilab.runtime import TickStats
+
+    stats = TickStats()
+    for _ in range(500):
+        stats.record(3e-6, 0.0)  # before the window: 500 punctual ticks
+    start = {**stats.summary(), "t": 0.5}
+    # the window: 979 at 40 us (bucket <= 50), 15 at 120 us (<= 150), 5 at 2.5 ms (<= 3000),
+    # 1 at 0.2 s (above the last edge, 100 000 us)
+    for late_s, n in ((40e-6, 979), (120e-6, 15), (2.5e-3, 5), (0.2, 1)):
+        for _ in range(n):
+            stats.record(late_s, 0.0)
+    end = {**stats.summary(), "t": 1.5}
+    w = window_lateness(start, end, period_s=0.001)
+    assert w["ticks"] == 1000
+    assert sum(w["late_hist"]) == 1000 and w["late_hist"][-1] == 1
+    assert w["late_p50_us"] == 50  # the 500th: in the 979 at 40 us
+    assert w["late_p99_us"] == 150  # the 990th: cumulative 979, then 994 with the 120 us ones
+    # the run's max grew from 3 us to 0.2 s inside the window: exact
+    assert w["late_max_us"] == pytest.approx(200_000.0)
+    assert w["late_max_exact"] is True
+    assert w["late_hist_edges_us"][-1] is None  # the overflow bucket's edge, written as null
+
+
 def test_quantile_is_the_upper_edge_of_its_bucket() -> None:
     edges = [10.0, 20.0, math.inf]
     assert hist_quantile([0, 0, 0], edges, 0.5) is None
