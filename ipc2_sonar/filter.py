@@ -19,17 +19,22 @@ Lost echoes (no reply, nothing in range, or a late reply) and rejected spikes ar
 filter predicts (its covariance widens) and reports the prediction while misses <= max_misses;
 beyond that the sensor reports no valid reading and the track is dropped, so the next echo starts
 afresh. Time comes in with each reading; nothing here reads a clock.
+
+filterpy is imported when the first track is built, not with this module: any `filterpy.*`
+import runs the package's __init__, which loads every subpackage and with them scipy.stats and
+scipy.linalg (2-3 s of CPU here), so importing IPC-2's modules (and whatever imports them only
+for a type) stays cheap, and the cost falls after IPC-2 has its session, before its loop runs.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter
 
 from omnilab.robot import SonarFilter
 
@@ -62,13 +67,22 @@ class FilterStats:
     invalidations: int = 0
 
 
+def _filterpy() -> tuple[Any, Callable[..., Any]]:
+    """filterpy's KalmanFilter and Q_discrete_white_noise (the module docstring says why late)."""
+    from filterpy.common import Q_discrete_white_noise
+    from filterpy.kalman import KalmanFilter
+
+    return KalmanFilter, Q_discrete_white_noise
+
+
 class SonarTrack:
     """The filter of one transducer."""
 
     def __init__(self, sensor: int, params: SonarFilter):
         self.sensor = sensor
         self.params = params
-        self.kf = KalmanFilter(dim_x=2, dim_z=1)
+        kalman_filter, self._q_white_noise = _filterpy()
+        self.kf = kalman_filter(dim_x=2, dim_z=1)
         self.kf.H = np.array([[1.0, 0.0]])
         self._raw: deque[float] = deque(maxlen=params.median_window)
         self._active = False
@@ -124,9 +138,7 @@ class SonarTrack:
         dt = max(0.0, t - self._t)
         if dt > 0:
             self.kf.F = np.array([[1.0, dt], [0.0, 1.0]])
-            self.kf.Q = Q_discrete_white_noise(
-                dim=2, dt=dt, var=self.params.process_accel_std_m_s2**2
-            )
+            self.kf.Q = self._q_white_noise(dim=2, dt=dt, var=self.params.process_accel_std_m_s2**2)
             self.kf.predict()
         self._t = t
 
