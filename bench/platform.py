@@ -172,11 +172,16 @@ def window_lateness(
         elapsed_s = float(end["t"]) - float(start["t"])
     ticks = int(end.get("ticks", 0)) - int(start.get("ticks", 0))
     overruns = int(end.get("overruns", 0)) - int(start.get("overruns", 0))
+    # A resync's skipped ticks count as overruns but were never run: the rate is over the
+    # ticks that were due, run or skipped, so it stays between 0 and 1.
+    skipped = int(end.get("skipped_ticks", 0)) - int(start.get("skipped_ticks", 0))
+    due = ticks + skipped
     out: dict[str, Any] = {
         "elapsed_s": elapsed_s,
         "ticks": ticks,
+        "skipped_ticks": skipped,
         "overruns": overruns,
-        "overrun_rate": overruns / ticks if ticks > 0 else None,
+        "overrun_rate": overruns / due if due > 0 else None,
         "resyncs": int(end.get("resyncs", 0)) - int(start.get("resyncs", 0)),
         "task_errors": int(end.get("task_errors", 0)) - int(start.get("task_errors", 0)),
     }
@@ -332,6 +337,7 @@ class _Monitor:
             "reports_in_estop": len(in_estop),
             "estop_reasons": sorted(set(in_estop))[:5],
             "modes": sorted({mode for mode, _ in modes}),
+            "reasons": sorted({f"{mode}: {why}" for mode, why in modes if mode != "idle"})[:8],
         }
 
     def close(self) -> None:
@@ -729,9 +735,9 @@ def _figures(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
                     p99_lim, p99_text = P99_BUSY_LIMIT_US, "500 us beside one CPU-bound process"
                 else:
                     p99_lim, p99_text = None, "no target beside two (500 us beside one)"
-                f[f"{pre}: {host} tick p99{recent}"] = figure(
-                    t.get("late_p99_us"), "us", p99_lim, p99_text
-                )
+                above = t.get("late_p99_above_us")
+                label = f"{pre}: {host} tick p99{recent}" + (" above" if above else "")
+                f[label] = figure(above if above else t.get("late_p99_us"), "us", p99_lim, p99_text)
                 f[f"{pre}: {host} tick max{recent}"] = figure(
                     t.get("late_max_us"),
                     "us",
@@ -756,7 +762,7 @@ def _figures(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
                 s["estop_events"] + (1 if s["reports_in_estop"] and not s["estop_events"] else 0),
                 "",
                 0 if busy <= 1 else None,
-                "none"
+                "0 e-stops"
                 + ("; " + "; ".join(s["estop_messages"])[:80] if s["estop_messages"] else ""),
             )
     return f
@@ -779,6 +785,7 @@ def run(
         "window_s": window,
         "clk_tck": os.sysconf("SC_CLK_TCK"),
         "load_average_at_start": list(os.getloadavg()),
+        "source": _source(),
         "targets": {
             "cpu_idle_cores": CPU_IDLE_LIMIT_CORES,
             "cpu_moving_cores": CPU_MOVING_LIMIT_CORES,
@@ -806,6 +813,22 @@ def run(
     result["load_average_at_end"] = list(os.getloadavg())
     result["figures"] = _figures(result)
     return result
+
+
+def _source() -> dict[str, Any]:
+    """What was measured: the commit and the files changed on top of it (a shared tree)."""
+
+    def git(*args: str) -> str:
+        try:
+            out = subprocess.run(
+                ["git", *args], cwd=REPO, capture_output=True, text=True, timeout=10
+            )
+        except (OSError, subprocess.TimeoutExpired):
+            return ""
+        return out.stdout.strip()
+
+    modified = [line[3:] for line in git("status", "--porcelain").splitlines() if line[:2] != "??"]
+    return {"head": git("rev-parse", "--short", "HEAD"), "modified": modified}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

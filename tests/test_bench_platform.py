@@ -68,8 +68,11 @@ def test_window_figures_come_from_the_difference_of_two_snapshots() -> None:
 def test_a_max_that_grew_in_the_window_is_exact_and_overflow_is_above_the_last_edge() -> None:
     # 100 ticks in the window, 2 in the overflow bucket (> 1000 us): p99 (the 99th smallest,
     # cumulative 90, 98, 100) is in the overflow bucket, so it is only known to be above 1000 us.
+    # 0.2 s at 1 ms is 200 ticks due: 100 ran, a resync skipped 100 (counted as overruns, with
+    # 3 late ones: 103).
     start = snapshot(0.0, 0, 0, [0, 0, 0, 0, 0, 0], 0.0, 0)
-    end = snapshot(0.2, 100, 3, [90, 0, 0, 8, 0, 2], 2.5e-3, 90)
+    end = snapshot(0.2, 100, 103, [90, 0, 0, 8, 0, 2], 2.5e-3, 100)
+    end["skipped_ticks"] = 100
     w = window_lateness(start, end, period_s=0.001, task="servo")
     assert w["late_p50_us"] == 50  # the 50th: first bucket
     assert w["late_p99_us"] is None
@@ -77,9 +80,11 @@ def test_a_max_that_grew_in_the_window_is_exact_and_overflow_is_above_the_last_e
     # The run's max grew from 0 to 2.5 ms, so the window holds it: exact.
     assert w["late_max_us"] == pytest.approx(2500.0)
     assert w["late_max_exact"] is True
-    # 90 servo runs over 0.2 s / 1 ms = 200 expected: 0.45 (the schedule skipped ticks).
-    assert w["servo_runs_per_expected"] == pytest.approx(0.45)
-    assert w["overrun_rate"] == pytest.approx(0.03)  # 3 in 100
+    # 100 servo runs over 0.2 s / 1 ms = 200 expected: 0.5 (the skipped ticks ran nothing).
+    assert w["servo_runs_per_expected"] == pytest.approx(0.5)
+    # overruns over the ticks due (run or skipped): 103 / 200
+    assert w["overrun_rate"] == pytest.approx(103 / 200)
+    assert w["skipped_ticks"] == 100
 
 
 def test_a_report_without_the_histogram_gives_its_recent_figures_marked_so() -> None:
