@@ -64,6 +64,8 @@ MAIN_TASK = {"ipc1": "servo", "world": "physics"}
 STATUS_FIELD = {"ipc1": "executive", "ipc2": "scheduler", "world": "scheduler"}
 ROLE = {"sim": "world", "ipc2": "ipc2", "ipc1": "ipc1"}
 HOSTS = ("world", "ipc2", "ipc1")
+# Zenoh's runtime threads (its tokio pools: rx-0, tx-0, acc-0, app-0, net-0, ...).
+ZENOH_THREAD = re.compile(r"^(rx|tx|acc|app|net)-\d+$")
 
 
 # -- CPU from /proc (pure arithmetic on what was read) ------------------------------------------
@@ -116,10 +118,12 @@ def cpu_window(
         by_name[label] = by_name.get(label, 0.0) + used
     scale = 1.0 / (clk_tck * elapsed_s) if elapsed_s > 0 else math.nan
     main = sum(v for k, v in by_name.items() if k.startswith("main:"))
+    zenoh = sum(v for k, v in by_name.items() if ZENOH_THREAD.match(k))
     return {
         "cores": total * scale,
         "main_thread_cores": main * scale,
         "other_threads_cores": (total - main) * scale,
+        "zenoh_threads_cores": zenoh * scale,
         "threads": {k: v * scale for k, v in sorted(by_name.items(), key=lambda kv: -kv[1])},
         "thread_count": len(after),
         "threads_ended": len(before.keys() - after.keys()),
@@ -722,7 +726,8 @@ def _figures(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
                         "cores",
                         None,
                         f"main thread {c['main_thread_cores']:.3f}, "
-                        f"other threads {c['other_threads_cores']:.3f}",
+                        f"Zenoh threads {c['zenoh_threads_cores']:.3f}, "
+                        f"other threads {c['other_threads_cores'] - c['zenoh_threads_cores']:.3f}",
                     )
             for host, t in ph["ticks"].items():
                 if "missing" in t:

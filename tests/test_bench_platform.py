@@ -143,6 +143,7 @@ def test_cpu_window_sums_all_threads_and_names_them() -> None:
     assert c["cores"] == pytest.approx(0.75)
     assert c["main_thread_cores"] == pytest.approx(0.5)
     assert c["other_threads_cores"] == pytest.approx(0.25)
+    assert c["zenoh_threads_cores"] == pytest.approx(0.2)  # rx-0 is one of Zenoh's threads
     assert c["threads"] == pytest.approx({"main:python": 0.5, "rx-0": 0.2, "new": 0.05})
     assert c["threads_ended"] == 1
     # Two threads of one name add up: over 2 s, 30 + 10 ticks = 0.2 core.
