@@ -17,10 +17,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, ClassVar, Protocol
 
+from rich.cells import cell_len
+from rich.segment import Segment
+from rich.style import Style
 from rich.text import Text
 from textual.app import App, ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
+from textual.geometry import Region
+from textual.strip import Strip
 from textual.widget import Widget
 from textual.widgets import Footer, Static
 
@@ -60,7 +65,13 @@ class Supervisor(Protocol):
 
 
 class MapWidget(Widget):
-    """The top view; rasterised on every refresh at the widget's size."""
+    """The top view, drawn line by line (Textual's line API) and only where it changed.
+
+    `redraw()` (from the console's tick) rasterises only when what the map shows changed (the
+    scene, zoom, follow, size) and then repaints only the rows whose runs of (text, style)
+    differ: an idle robot costs no repaint, a moving one the rows it crosses. Repainting the
+    whole map on every 50 Hz truth sample was most of the console's CPU.
+    """
 
     DEFAULT_CSS = "MapWidget { height: 1fr; width: 1fr; }"
 
@@ -69,47 +80,104 @@ class MapWidget(Widget):
         self.console = console
         self.m_per_px: float | None = None  # None: fit the whole world
         self.follow = False
+        self._inputs: Any = None  # what the rows below were drawn from
+        self._rows: list[tuple[tuple[str, str], ...]] = []  # runs (text, style) per screen row
+        self._strips: list[Strip] = []
+        self._styles: dict[str, Style] = {}
+        self.repaints = 0  # rows repainted since start (a figure for bench.console)
 
-    def render(self) -> Text:
+    def _view(self) -> mapview.View:
+        cols, rows = max(1, self.size.width), max(1, self.size.height - 1)
+        bounds = (self.console.state.world or {}).get("bounds_m") or [-4.2, -4.2, 4.2, 4.2]
+        return mapview.fit_view(bounds, cols, rows)
+
+    def lines(self, scene: mapview.Scene) -> list[tuple[tuple[str, str], ...]]:
+        """The map's rows and its legend line, each as runs of (text, style)."""
         c = self.console
         cols, rows = max(1, self.size.width), max(1, self.size.height - 1)
-        now = c.now()
-        scene = panels.scene_of(c.state, c.robot, now)
-        bounds = (c.state.world or {}).get("bounds_m") or [-4.2, -4.2, 4.2, 4.2]
-        view = mapview.fit_view(bounds, cols, rows)
+        view = self._view()
         if self.m_per_px is not None:
             view.m_per_px = self.m_per_px
         pose = scene.true_pose or scene.odo_pose
         if self.follow and pose is not None:
             view.center_x_m, view.center_y_m = pose[0], pose[1]
-        canvas = mapview.render(scene, view, cols, rows)
-        text = Text(no_wrap=True, overflow="crop")
-        for row in canvas.chars():
-            # one append per run of equal style, not per cell: ~10x fewer, the render's main cost
+        out: list[tuple[tuple[str, str], ...]] = []
+        for row in mapview.render(scene, view, cols, rows).chars():
+            # one run per stretch of equal style, not per cell: ~10x fewer segments to paint
+            runs: list[tuple[str, str]] = []
             run, run_style = "", ""
             for ch, style in row:
                 if style != run_style and run:
-                    text.append(run, style=run_style or None)
+                    runs.append((run, run_style))
                     run = ""
                 run += ch
                 run_style = style
-            text.append(run, style=run_style or None)
-            text.append("\n")
+            runs.append((run, run_style))
+            out.append(tuple(runs))
         name = (c.state.world or {}).get("name", "no world yet")
-        text.append(
+        legend = (
             f"{name}  {view.m_per_px * 2 * 10:.2f} m per 10 cells"
             f"{'  follow' if self.follow else ''}  "
-            "robot ○→ odometer, grey truth; sonar green=echo red=none; yellow plan; ✕ teach",
-            style="dim",
+            "robot ○→ odometer, grey truth; sonar green=echo red=none; yellow plan; ✕ teach"
         )
-        return text
+        if cell_len(legend) > cols:  # cut at a word, not inside one
+            legend = legend[: cols + 1].rsplit(" ", 1)[0]
+        out.append(((legend, "dim"),))
+        return out
+
+    def redraw(self, force: bool = False) -> int:
+        """Re-rasterise if the inputs changed; repaint the rows that differ. Returns how many."""
+        c = self.console
+        if self.size.width <= 0 or self.size.height <= 0:
+            return 0
+        scene = panels.scene_of(c.state, c.robot, c.now())
+        world = c.state.world or {}
+        inputs = (scene, tuple(self.size), self.m_per_px, self.follow, world.get("name"),
+                  world.get("bounds_m"))  # fmt: skip
+        if inputs == self._inputs and not force:
+            return 0
+        self._inputs = inputs
+        rows = self.lines(scene)
+        width = self.size.width
+        if len(rows) != len(self._rows) or force:
+            self._rows = rows
+            self._strips = [self._strip(r, width) for r in rows]
+            self.refresh()
+            self.repaints += len(rows)
+            return len(rows)
+        changed = 0
+        for y, row in enumerate(rows):
+            if row != self._rows[y]:
+                self._rows[y] = row
+                self._strips[y] = self._strip(row, width)
+                self.refresh(Region(0, y, width, 1))
+                changed += 1
+        self.repaints += changed
+        return changed
+
+    def _strip(self, runs: tuple[tuple[str, str], ...], width: int) -> Strip:
+        base = self.rich_style
+        segments = []
+        for text, name in runs:
+            style = self._styles.get(name)
+            if style is None:
+                style = self._styles[name] = base + Style.parse(name) if name else base
+            segments.append(Segment(text, style))
+        return Strip(segments).crop_extend(0, width, base)
+
+    def render_line(self, y: int) -> Strip:
+        if y < len(self._strips):
+            return self._strips[y]
+        return Strip.blank(self.size.width, self.rich_style)
+
+    def on_resize(self) -> None:
+        self._styles.clear()  # the base style may come from a new theme or size's CSS
+        self.redraw(force=True)
 
     def zoom(self, factor: float) -> None:
-        cols, rows = max(1, self.size.width), max(1, self.size.height - 1)
-        bounds = (self.console.state.world or {}).get("bounds_m") or [-4.2, -4.2, 4.2, 4.2]
-        current = self.m_per_px or mapview.fit_view(bounds, cols, rows).m_per_px
+        current = self.m_per_px or self._view().m_per_px
         self.m_per_px = min(1.0, max(0.002, current * factor))
-        self.refresh()
+        self.redraw()
 
 
 class Panel(Static):
@@ -124,14 +192,29 @@ class Panel(Static):
 
     def on_mount(self) -> None:
         self._last: Any = None
+        self._shape: int | None = None
         self.refresh_content()
 
-    def refresh_content(self) -> None:
-        """Update only on a change: an update re-lays the screen out, which is what costs."""
+    def refresh_content(self) -> bool:
+        """Update only on a change, and re-lay the screen out only when the panel's height may
+        change (another line count, or a line long enough to wrap). Returns whether it changed."""
         content = self.content_fn()
-        if content != self._last:
-            self._last = content
-            self.update(content)
+        if content == self._last:
+            return False
+        shape = _shape(content, self.content_size.width)
+        self.update(content, layout=shape is None or shape != self._shape)
+        self._last, self._shape = content, shape
+        return True
+
+
+def _shape(content: Any, width: int) -> int | None:
+    """A Text's line count when no line can wrap at `width`; None when one might (or not Text)."""
+    if not isinstance(content, Text) or width <= 0:
+        return None
+    lines = content.plain.split("\n")
+    if any(cell_len(line) > width for line in lines):
+        return None
+    return len(lines)
 
 
 class OmnilabConsole(App[int]):
@@ -284,7 +367,7 @@ class OmnilabConsole(App[int]):
     def refresh_panels(self) -> None:
         for panel in self._panels:
             panel.refresh_content()
-        self._map.refresh()
+        self._map.redraw()
 
     def _poll_processes(self) -> None:
         if self.supervisor is None:
@@ -541,7 +624,7 @@ class OmnilabConsole(App[int]):
     def action_follow(self) -> None:
         m = self._map
         m.follow = not m.follow
-        m.refresh()
+        m.redraw()
 
     def action_processes(self, focus_name: str = "") -> None:
         if self.supervisor is None:
