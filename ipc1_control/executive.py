@@ -21,6 +21,13 @@ the check is a few numpy comparisons, cheap enough for every tick. The report on
 
 The 1 ms path allocates little: three-element numpy arrays, no JSON, no dicts; the report builds
 its JSON-ready dict every 200 ms only.
+
+A quiet drive bus (no new drive state for `amplifier.drive_timeout_s`, on either transport) is a
+HOLD, not an e-stop: duties zero, the servo disabled so its targets follow the last measured
+position and no PID integrates, the overload check not run (no following error builds up while
+nothing is measured), the jog halted and the mission paused (mission.py). When states come back
+the servo takes one more tick disabled on the fresh counts (targets re-synced to where the wheels
+are now, controllers reset, the odometer counts what they did meanwhile), then closes the loop.
 """
 
 from __future__ import annotations
@@ -61,6 +68,7 @@ PRIO_MISSION = 4
 PRIO_REPORT = 5
 
 EVENT_HISTORY = 256  # events kept for `status` and tests
+DRIVE_LOST = "drive bus lost"  # mode reason (and mission pause cause) while the drive bus is quiet
 
 
 class DriveBus(Protocol):
@@ -169,6 +177,15 @@ class Controller:
         self._state_seq: int | None = None
         self.stale_drive_ticks = 0  # ticks without a new drive state
         self.drive_states = 0
+        # Quiet drive bus: this many ticks without a new state is a hold (20 at 1 ms / 20 ms).
+        self.drive_timeout_ticks = max(
+            1, math.ceil(robot.amplifier.drive_timeout_s / self.servo_dt_s - 1e-9)
+        )
+        self.drive_lost = False
+        self.drive_losses = 0
+        self._last_state_t = 0.0  # tick time of the newest drive state [s]
+        self._lost_since = 0.0  # the newest state before the current (or last) hold [s]
+        self._mode_after_loss: tuple[Mode, str] = (Mode.IDLE, "")
         self._commanded = Twist.zero()
         self._velocity_every = self.subdivisions  # measured body twist: once per period
         self.trip_message = ""
@@ -260,23 +277,67 @@ class Controller:
             self._state_seq = state.seq
             self.drive_states += 1
             self.stale_drive_ticks = 0
+            self._last_state_t = tick.t
         else:
             self.stale_drive_ticks += 1  # the last counts again: no motion measured this tick
         if self._last_counts is None:  # no world yet: nothing to close the loop on
             self.drive.send_duties(self._zero_duty, tick.t)
             return
+        resync = False
+        if self.stale_drive_ticks >= self.drive_timeout_ticks:
+            if not self.drive_lost:
+                self._drive_lost(tick.t)
+            self.servo.disable()  # every tick: a reset during the hold must not close the loop
+        elif self.drive_lost:
+            self._drive_back(tick.t)
+            resync = True  # this tick still disabled: targets and controllers on fresh counts
         out = self.servo.tick(self._last_counts, self.system.displacement)
         self.drive.send_duties(out.duty.tolist(), tick.t)
         if self.servo.enabled:
             trip = self.overload.update(
-                self.servo_dt_s, out.following_error_rad, self._current, out.velocity_rad_s
+                self.servo_dt_s,
+                out.following_error_rad,
+                self._current,
+                out.velocity_rad_s,
+                out.duty,
             )
             if trip is not None:
                 self.trigger_estop(tick.t, trip.message, wheel=trip.wheel, reason=trip.reason)
         self._sys.set_pose(out.pose)
-        if tick.index % self._velocity_every == 0:
+        if resync:
+            if self.system.mode is not Mode.ESTOP:
+                self.servo.enable()  # targets = the fresh measurement, controllers reset
+        elif tick.index % self._velocity_every == 0:
+            # (not on the resync tick: its increment spans the whole gap, not one tick)
             self._sys.set_velocity(out.twist)
         self._sys.set_wheels(out.wheel_state(tick.t, self._current))
+
+    # -- quiet drive bus ------------------------------------------------------------------------
+    def _drive_lost(self, t_s: float) -> None:
+        """No drive state for drive_timeout_s: hold (zero duties, jog halted), say so."""
+        self.drive_lost = True
+        self.drive_losses += 1
+        self._lost_since = self._last_state_t
+        self._mode_after_loss = (self.system.mode, self.system.mode_reason)
+        self.jog.halt()
+        if self.system.mode is not Mode.ESTOP:
+            self._sys.set_mode(Mode.PAUSED, DRIVE_LOST)
+        self.drive.send_duties(self._zero_duty, t_s)
+        self.emit(
+            "drive_lost",
+            t_s,
+            since=self._last_state_t,
+            ticks=self.stale_drive_ticks,
+            timeout_s=self.robot.amplifier.drive_timeout_s,
+        )
+
+    def _drive_back(self, t_s: float) -> None:
+        """States again: the mode the hold covered (or what was asked meanwhile), an event."""
+        self.drive_lost = False
+        mode, reason = self._mode_after_loss
+        if self.system.mode is not Mode.ESTOP:
+            self._sys.set_mode(mode, reason)
+        self.emit("drive_back", t_s, quiet_s=t_s - self._lost_since, since=self._lost_since)
 
     # -- e-stop and reset -----------------------------------------------------------------------
     def trigger_estop(self, t_s: float, message: str, *, wheel: str = "", reason: str = "") -> None:
@@ -294,14 +355,21 @@ class Controller:
     def reset(self, t_s: float) -> None:
         """Leave the e-stop: clear the latch, targets where the wheels are, controllers fresh."""
         self.overload.reset()
-        self.servo.enable()
+        self.servo.enable()  # during a drive hold, servo_task disables it again until states return
         self.trip_message = ""
-        self._sys.set_mode(Mode.IDLE, "reset")
+        if self.drive_lost:
+            self._mode_after_loss = (Mode.IDLE, "reset")
+            self._sys.set_mode(Mode.PAUSED, DRIVE_LOST)
+        else:
+            self._sys.set_mode(Mode.IDLE, "reset")
         self.emit("reset", t_s)
 
     def set_mode(self, mode: Mode, reason: str = "") -> None:
         """Mode changes asked by the mission step; the e-stop latch wins over everything."""
         if self.system.mode is Mode.ESTOP and mode is not Mode.ESTOP:
+            return
+        if self.drive_lost:  # the hold's mode stays until states return; this is shown then
+            self._mode_after_loss = (mode, reason)
             return
         if self.system.mode is not mode or self.system.mode_reason != reason:
             self._sys.set_mode(mode, reason)
@@ -453,6 +521,8 @@ class Controller:
             executive["tasks"] = sched.task_stats()
         executive["stale_drive_ticks"] = self.stale_drive_ticks
         executive["drive_states"] = self.drive_states
+        executive["drive_lost"] = self.drive_lost
+        executive["drive_losses"] = self.drive_losses
         prog = self.planning.progress
         return {
             "t": t_s,

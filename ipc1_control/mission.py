@@ -17,6 +17,10 @@ Each step (the `mission` task of the executive, after kinematics in the same tic
   data is back (same hold); for an operator pause, until resume. Then the rest of the interrupted
   plan is replanned from the odometer pose with `plan.replan(pose, limits, k=periods done)`, as the
   paper does, and the mission carries on.
+* a quiet drive bus (the executive's hold, `Controller.drive_lost`) pauses a moving plan the same
+  way ("drive bus lost"): nothing advances while the wheels are not measured; when states come
+  back the rest is replanned from the measured pose at once (no hold time: the drive bus tells
+  nothing about the way ahead, the obstacle check still runs on the resumed motion).
 """
 
 from __future__ import annotations
@@ -64,6 +68,7 @@ class PauseCause(enum.Enum):
     CANNOT_SEE = "cannot see"
     OPERATOR = "operator"
     TASK = "pause task"
+    DRIVE_LOST = "drive bus lost"  # the executive's drive hold (executive.DRIVE_LOST)
 
 
 class BrakePlan(Plan):
@@ -154,6 +159,7 @@ class MissionRunner:
         self._settle_since: float | None = None
         self._in_position_since: float | None = None
         self._operator_hold = False
+        self._cause_before_loss: PauseCause | None = None  # a pause the drive hold covered
         self._ack: tuple[bool, str] | None = None
         self.enabled_mask = (1 << len(self.robot.sonar.transducer)) - 1
         self.replans = 0
@@ -300,6 +306,13 @@ class MissionRunner:
         plan = self._plan
         if plan is None:
             return
+        if self.c.drive_lost:
+            # Nothing is measured: a moving plan pauses, a settling one waits (its timers too).
+            self._settle_since = None
+            self._in_position_since = None
+            if not self._plan_finished():
+                self._stop(t_s, PauseCause.DRIVE_LOST)
+            return
         if self._plan_finished():
             if self._plans:
                 self._install(self._plans.pop(0))
@@ -338,12 +351,26 @@ class MissionRunner:
     def _step_paused(self, t_s: float) -> None:
         if self.cause in (PauseCause.OPERATOR, PauseCause.TASK):
             return
+        if self.c.drive_lost:
+            self._clear_since = None
+            if self.cause is not PauseCause.DRIVE_LOST:
+                # Paused for the way ahead already: that pause's own wait applies once back.
+                self._cause_before_loss = self.cause
+                self.cause = PauseCause.DRIVE_LOST
+                self.c.set_mode(Mode.PAUSED, PauseCause.DRIVE_LOST.value)
+            return
+        if self.cause is PauseCause.DRIVE_LOST and self._cause_before_loss is not None:
+            self.cause, self._cause_before_loss = self._cause_before_loss, None
+            self.c.set_mode(Mode.PAUSED, self.cause.value)
         it = self._interrupted
         direction = it.direction_rad if it is not None else None
         # Clear means: room to get back to the plan's cruise speed and still stop in time, so a
         # resumed motion does not stop again at once.
         speed = it.plan.peak_speed_m_s if it is not None else 0.0
         reason = self._blocked_in(t_s, direction, speed_m_s=speed)
+        if reason is None and self.cause is PauseCause.DRIVE_LOST:
+            self._resume(t_s, "drive back")  # clear ahead and measured again: carry on now
+            return
         if reason is not None:
             if reason is not self.cause:
                 self.cause = reason
@@ -429,9 +456,16 @@ class MissionRunner:
                 else None
             )
         self._interrupted = _Interrupted(plan, k, direction)
-        self._install(self._brake_plan())
-        self.phase = Phase.BRAKING
+        if cause is PauseCause.DRIVE_LOST:
+            # No loop to brake with (the executive holds the wheels, duties zero): drop the plan
+            # and wait at once, so nothing is interpolated while nothing is measured.
+            self._install(None)
+            self.phase = Phase.PAUSED
+        else:
+            self._install(self._brake_plan())
+            self.phase = Phase.BRAKING
         self.cause = cause
+        self._cause_before_loss = None
         self.stops += 1
         self._clear_since = None
         self.c.set_mode(Mode.PAUSED, cause.value)

@@ -1,0 +1,191 @@
+"""IPC-1 noticing a quiet drive bus: the hold, the events, the paused mission, the clean return.
+
+In-process (tests/ipc1_harness.Rig: the Controller and the world's Plant on one virtual clock,
+1 ms ticks). The drive bus here can go quiet: while quiet it keeps returning the last state it
+delivered (what the shm and Zenoh buses do when nothing new arrives), duties still reach the plant.
+With servo_period_s = 1 ms and amplifier.drive_timeout_s = 20 ms the hold begins when
+stale_drive_ticks reaches ceil(0.020 / 0.001) = 20, i.e. on the 20th tick without a new state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import pytest
+from ipc1_harness import Rig, SimDrive
+
+from ipc1_control.bases import Mode
+from ipc1_control.executive import DRIVE_LOST
+from link.bus import DriveState
+from omnilab.errors import ConfigError
+from omnilab.robot import Robot, load_robot
+from sim.plant import Plant
+
+
+class QuietDrive(SimDrive):
+    """SimDrive that can go quiet: the same (old) state again, as a silent bus delivers."""
+
+    def __init__(self, plant: Plant):
+        super().__init__(plant)
+        self.quiet = False
+        self._given: DriveState | None = None
+        self.duties: list[tuple[float, ...]] = []
+
+    def send_duties(self, duties: Sequence[float], t_s: float) -> None:
+        self.duties.append(tuple(duties))
+        super().send_duties(duties, t_s)
+
+    def latest_state(self) -> DriveState | None:
+        if not self.quiet:
+            self._given = self.state
+        return self._given
+
+
+def quiet_rig(robot: Robot, sonar_period_s: float | None = None) -> tuple[Rig, QuietDrive]:
+    rig = Rig(robot, sonar_period_s=sonar_period_s)
+    drive = QuietDrive(rig.plant)
+    drive.state = rig.drive.state
+    rig.drive = drive
+    rig.c.drive = drive
+    return rig, drive
+
+
+def events(rig: Rig, name: str) -> list[dict[str, Any]]:
+    return [e for e in rig.c.events if e["event"] == name]
+
+
+def test_the_hold_starts_on_the_20th_tick_without_a_state(robot: Robot) -> None:
+    rig, drive = quiet_rig(robot)
+    rig.run(0.1)
+    assert rig.c.drive_timeout_ticks == 20  # ceil(0.020 s / 0.001 s)
+    drive.quiet = True
+    t_last = rig.t - robot.rates.servo_period_s  # the last tick that took a new state
+    ticks = 0
+    while not rig.c.drive_lost and ticks < 30:
+        rig.step()
+        ticks += 1
+    assert ticks == 20
+    (lost,) = events(rig, "drive_lost")
+    assert lost["ticks"] == 20
+    assert lost["since"] == pytest.approx(t_last, abs=1e-9)
+    assert rig.c.system.mode is Mode.PAUSED and rig.c.system.mode_reason == DRIVE_LOST
+
+
+def test_a_gap_shorter_than_the_timeout_is_no_hold(robot: Robot) -> None:
+    rig, drive = quiet_rig(robot)
+    rig.run(0.1)
+    drive.quiet = True
+    for _ in range(19):  # one tick short of the 20 that make a hold
+        rig.step()
+    drive.quiet = False
+    rig.run(0.05)
+    assert not events(rig, "drive_lost") and not rig.c.drive_lost
+    assert rig.c.system.mode is Mode.IDLE
+
+
+def test_hold_then_back_resyncs_to_where_a_push_moved_the_wheels(robot: Robot) -> None:
+    rig, drive = quiet_rig(robot)
+    rig.run(0.2)
+    drive.quiet = True
+    rig.run(0.025)  # hold from the 20th tick
+    assert rig.c.drive_lost
+    calls = [0]
+    update = rig.c.overload.update
+
+    def counting(*args: Any, **kwargs: Any) -> Any:
+        calls[0] += 1
+        return update(*args, **kwargs)
+
+    rig.c.overload.update = counting  # type: ignore[method-assign]
+    # While nobody measures, something shoves the robot 0.2 m/s forward (4 N s on 20 kg).
+    rig.plant.push(4.0, 0.0, 0.0)
+    n_before = len(drive.duties)
+    rig.run(0.3)
+    held = drive.duties[n_before:]
+    assert held and all(d == (0.0, 0.0, 0.0) for d in held)  # duties zero throughout
+    wheels = rig.c.system.wheels
+    # Targets frozen at the (last) measured position: no following error builds up.
+    assert list(wheels.target_rad) == list(wheels.position_rad)
+    assert calls[0] == 0  # no overload timers run on a hold
+    x_push, _, _ = rig.truth_xy()
+    assert x_push > 0.01  # the push moved it (0.2 m/s, braked by the shorted motors)
+
+    drive.quiet = False
+    rig.step()  # the back tick: fresh counts, still no closed loop
+    (back,) = events(rig, "drive_back")
+    assert back["quiet_s"] == pytest.approx(0.025 + 0.3, abs=2e-3)
+    assert drive.duties[-1] == (0.0, 0.0, 0.0)
+    wheels = rig.c.system.wheels
+    # The targets are where the wheels are now, not where they were when the bus went quiet.
+    assert list(wheels.target_rad) == list(wheels.position_rad)
+    assert rig.c.system.mode is Mode.IDLE and not rig.c.drive_lost
+    x_back, _, _ = rig.truth_xy()
+    rig.run(0.2)
+    # No lurch: had the targets stayed where the push found the wheels, the PID would drag the
+    # robot back by the whole push (several cm, duty saturated); re-synced, it just holds.
+    x_after, _, _ = rig.truth_xy()
+    assert abs(x_after - x_back) < 0.005
+    assert max(abs(d) for duty in drive.duties[-200:] for d in duty) < 0.3
+    assert calls[0] > 0  # the overload check runs again once the loop is closed
+    assert not events(rig, "estop")
+
+
+def test_a_mission_pauses_on_a_quiet_bus_and_replans_from_the_measured_pose(robot: Robot) -> None:
+    rig, drive = quiet_rig(robot, sonar_period_s=0.05)  # the empty room: clear ahead
+    rig.run(0.1)
+    rig.start("speed 0.3\naccel 0.5\nline by 1 0\n")
+    rig.run(1.2)  # well into the line (ramp 0.6 s to 0.3 m/s)
+    assert rig.c.mission.phase.value == "running"
+    drive.quiet = True
+    rig.run(0.02)
+    assert rig.c.drive_lost
+    rig.run(0.02)  # the next mission step (10 ms) has paused it
+    (pause,) = events(rig, "pause")
+    assert pause["cause"] == DRIVE_LOST
+    # Nothing is interpolated while the bus is quiet: no plan in the planning base (no braking
+    # plan either: there is no loop to brake with), so kinematics outputs zero displacement.
+    rig.run(0.3)
+    assert rig.c.planning.plan is None and rig.c.mission.phase.value == "paused"
+    assert rig.c.commanded.vx_m_s == 0.0
+    assert rig.c.mission.paused and rig.c.system.mode_reason == DRIVE_LOST
+    drive.quiet = False
+    assert rig.run(10.0, rig.mission_over)
+    assert rig.c.mission.phase.value == "done"
+    assert [e["why"] for e in events(rig, "resume")] == ["drive back"]
+    assert len(events(rig, "replan")) == 1
+    assert not events(rig, "estop")
+    # The rest was replanned from the measured pose to the same goal, (1, 0): the odometer
+    # counted the coasting during the gap (one straight increment, exact on a line).
+    x, y, _ = rig.truth_xy()
+    assert math.hypot(x - 1.0, y) < 0.01
+
+
+def test_an_estop_stays_latched_across_a_quiet_bus(robot: Robot) -> None:
+    rig, drive = quiet_rig(robot)
+    rig.run(0.1)
+    rig.c.trigger_estop(rig.t, "operator")
+    drive.quiet = True
+    rig.run(0.1)
+    assert rig.c.drive_lost and rig.c.system.mode is Mode.ESTOP  # the hold does not hide it
+    drive.quiet = False
+    rig.run(0.05)
+    assert rig.c.system.mode is Mode.ESTOP and not rig.c.servo.enabled
+    assert [e["event"] for e in rig.c.events][-3:] == ["estop", "drive_lost", "drive_back"]
+
+
+def test_drive_timeout_must_be_shorter_than_the_amplifier_watchdog() -> None:
+    with pytest.raises(ConfigError) as info:
+        load_robot(None, ["amplifier.drive_timeout_s=0.05"])  # = watchdog_s (50 ms)
+    assert "amplifier.drive_timeout_s" in str(info.value)
+    assert load_robot(None, ["amplifier.drive_timeout_s=0.049"]).amplifier.drive_timeout_s == 0.049
+
+
+def test_drive_bus_is_shm_or_zenoh() -> None:
+    assert load_robot().network.drive_bus == "shm"
+    assert load_robot(None, ["network.drive_bus=zenoh"]).network.drive_bus == "zenoh"
+    with pytest.raises(ConfigError) as info:
+        load_robot(None, ["network.drive_bus=udp"])
+    message = str(info.value)
+    assert "network.drive_bus" in message and "'shm'" in message and "'zenoh'" in message
