@@ -177,13 +177,17 @@ class Controller:
         self._state_seq: int | None = None
         self.stale_drive_ticks = 0  # ticks without a new drive state
         self.drive_states = 0
-        # Quiet drive bus: this many ticks without a new state is a hold (20 at 1 ms / 20 ms).
-        self.drive_timeout_ticks = max(
-            1, math.ceil(robot.amplifier.drive_timeout_s / self.servo_dt_s - 1e-9)
-        )
+        # Quiet drive bus: a hold needs BOTH this many servo ticks (20 at 1 ms / 20 ms) AND
+        # drive_timeout_s on the clock without a new state. Ticks alone would hold falsely when
+        # IPC-1 runs late ticks back to back after a stall of its own (20 ticks in a millisecond,
+        # the world cannot keep up); clock time alone would hold when both processes were
+        # descheduled together and IPC-1 merely woke first.
+        self.drive_timeout_s = robot.amplifier.drive_timeout_s
+        self.drive_timeout_ticks = max(1, math.ceil(self.drive_timeout_s / self.servo_dt_s - 1e-9))
         self.drive_lost = False
         self.drive_losses = 0
-        self._last_state_t = 0.0  # tick time of the newest drive state [s]
+        self._now: Callable[[], float] | None = None  # the scheduler's clock, once installed
+        self._last_state_t = 0.0  # clock time of the newest drive state [s]
         self._lost_since = 0.0  # the newest state before the current (or last) hold [s]
         self._mode_after_loss: tuple[Mode, str] = (Mode.IDLE, "")
         self._commanded = Twist.zero()
@@ -213,6 +217,7 @@ class Controller:
         """Register every task on `scheduler` in the paper's priority order."""
         r = self.robot.rates
         self.scheduler = scheduler
+        self._now = scheduler.clock.now
         scheduler.add_periodic(
             "kinematics", r.kinematics_period_s, self.kinematics_task, priority=PRIO_KINEMATICS
         )
@@ -271,20 +276,24 @@ class Controller:
     def servo_task(self, tick: Tick) -> None:
         """One tick of the servo: measure, odometer, subdivide, inverse kinematics, PID, out."""
         state = self.drive.latest_state()
+        now = tick.t if self._now is None else self._now()
         if state is not None and state.seq != self._state_seq and len(state.counts) == self.n:
             self._last_counts = state.counts
             self._current = state.currents_a
             self._state_seq = state.seq
             self.drive_states += 1
             self.stale_drive_ticks = 0
-            self._last_state_t = tick.t
+            self._last_state_t = now
         else:
             self.stale_drive_ticks += 1  # the last counts again: no motion measured this tick
         if self._last_counts is None:  # no world yet: nothing to close the loop on
             self.drive.send_duties(self._zero_duty, tick.t)
             return
         resync = False
-        if self.stale_drive_ticks >= self.drive_timeout_ticks:
+        if (
+            self.stale_drive_ticks >= self.drive_timeout_ticks
+            and now - self._last_state_t >= self.drive_timeout_s - 1e-9
+        ):
             if not self.drive_lost:
                 self._drive_lost(tick.t)
             self.servo.disable()  # every tick: a reset during the hold must not close the loop
@@ -328,7 +337,7 @@ class Controller:
             t_s,
             since=self._last_state_t,
             ticks=self.stale_drive_ticks,
-            timeout_s=self.robot.amplifier.drive_timeout_s,
+            timeout_s=self.drive_timeout_s,
         )
 
     def _drive_back(self, t_s: float) -> None:
@@ -337,7 +346,8 @@ class Controller:
         mode, reason = self._mode_after_loss
         if self.system.mode is not Mode.ESTOP:
             self._sys.set_mode(mode, reason)
-        self.emit("drive_back", t_s, quiet_s=t_s - self._lost_since, since=self._lost_since)
+        quiet_s = self._last_state_t - self._lost_since  # clock time between the two states
+        self.emit("drive_back", t_s, quiet_s=quiet_s, since=self._lost_since)
 
     # -- e-stop and reset -----------------------------------------------------------------------
     def trigger_estop(self, t_s: float, message: str, *, wheel: str = "", reason: str = "") -> None:

@@ -21,6 +21,7 @@ from ipc1_control.executive import DRIVE_LOST
 from link.bus import DriveState
 from omnilab.errors import ConfigError
 from omnilab.robot import Robot, load_robot
+from omnilab.runtime import Tick
 from sim.plant import Plant
 
 
@@ -83,6 +84,30 @@ def test_a_gap_shorter_than_the_timeout_is_no_hold(robot: Robot) -> None:
     rig.run(0.05)
     assert not events(rig, "drive_lost") and not rig.c.drive_lost
     assert rig.c.system.mode is Mode.IDLE
+
+
+def test_late_ticks_back_to_back_or_a_clock_gap_alone_are_no_hold(robot: Robot) -> None:
+    rig, drive = quiet_rig(robot)
+    rig.run(0.1)
+    drive.quiet = True
+    dt = robot.rates.servo_period_s
+    # IPC-1 catching up after a stall of its own: 25 late ticks run back to back, in no clock
+    # time, while the world (which has not run either) writes nothing new: not 20 ms of silence.
+    for i in range(25):
+        rig.c.servo_task(Tick(index=10_000 + i, t=rig.clock.now(), period_s=dt))
+    assert rig.c.stale_drive_ticks == 25 and not rig.c.drive_lost
+    drive.quiet = False
+    rig.run(0.01)
+    drive.quiet = True
+    # Both processes descheduled 50 ms together, IPC-1 wakes first: one tick sees an old state
+    # 50 ms after the last new one, but 1 tick is not the 20 a hold needs (the world writes again
+    # within the next tick or two).
+    rig.clock.advance(0.05)
+    rig.step()
+    assert not rig.c.drive_lost
+    drive.quiet = False
+    rig.run(0.01)
+    assert not events(rig, "drive_lost")
 
 
 def test_hold_then_back_resyncs_to_where_a_push_moved_the_wheels(robot: Robot) -> None:
