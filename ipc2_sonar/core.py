@@ -176,6 +176,10 @@ class SonarCore:
                 self._first_fire_since_scan = step.fired.t_fire_s
             self.pinger.fire(step.fired.ping_id, step.fired.sensors, t_s)
 
+    def next_due_s(self) -> float:
+        """The time `tick` next has work (a sparse scheduler sleeps until then)."""
+        return self.schedule.next_event_s()
+
     def echo_to_range_m(self, echo_s: float | None) -> float | None:
         """r = c t / 2; an echo outside [min, max] range (or after the window) is no echo."""
         if echo_s is None or not math.isfinite(echo_s) or echo_s < 0:

@@ -1,11 +1,12 @@
 """The IPC-2 process: the sonar core on the wall clock, the world's sonar bus and the serial line.
 
-One scheduler on a 1 ms tick (robot.rates.servo_period_s) runs, in priority order: the serial
-endpoint's receive, transmit and heartbeat tasks, the sonar task (`SonarCore.tick`) and the status
-task (5 Hz). The tick is the servo tick, not coarser, because the transmitter paces bytes per
-tick (11.5 bytes a tick at 115200 baud) and a scan should leave the moment its window closes;
-the sleep-only wall clock (no spinning) is enough because a 0.25 ms late tick is under 1 % of a
-29 ms listening window.
+One sparse scheduler on a 1 ms grid (robot.rates.servo_period_s) runs, in priority order: the
+serial endpoint's receive, transmit and heartbeat tasks, the sonar task (`SonarCore.tick`) and the
+status task (5 Hz). The grid is the servo tick, not coarser, because the transmitter paces bytes
+per tick (11.5 bytes a tick at 115200 baud) and a scan should leave the moment its window closes;
+but IPC-2 has nothing to do on most ticks, so the scheduler only wakes for what is next: the
+next firing or window close, the next tick of bytes to pace, the heartbeat, the status, a
+received chunk (the receive interrupt rings it), and the link's housekeeping.
 
 Pings never block the tick: a group is fired with `session.get(..., handler=callback)`; the
 callback (a Zenoh thread) only stores the reply's bytes for the ping being listened to. The
@@ -39,6 +40,7 @@ from omnilab.robot import Robot
 from omnilab.runtime import Scheduler, Tick, WallClock, try_realtime
 
 STATUS_PERIOD_S = 0.2  # the operator console's refresh (5 Hz)
+REALTIME_PRIORITY = 40  # SCHED_FIFO of the tick thread: below the servo and the world (50)
 EXIT_WORLD_UNREACHABLE = 3
 
 
@@ -179,7 +181,7 @@ def run_ipc2(
                 "with the same network settings?"
             )
         clock = WallClock(spin_s=0.0)
-        sched = Scheduler(clock, robot.rates.servo_period_s)
+        sched = Scheduler(clock, robot.rates.servo_period_s, sparse=True)
         sched_box.append(sched)
         if stop_event.is_set():
             sched.stop()
@@ -208,14 +210,20 @@ def run_ipc2(
             data["scheduler"] = sched.stats.summary()
             return data
 
-        sched.add_periodic("sonar", robot.rates.servo_period_s, sonar_task, priority=10)
+        sched.add_periodic(
+            "sonar",
+            robot.rates.servo_period_s,
+            sonar_task,
+            priority=10,
+            next_due=core.next_due_s,
+        )
         sched.add_periodic("status", STATUS_PERIOD_S, status_task, priority=20, offset_ticks=1)
         say(
             f"robot '{robot.name}' id {robot.network.robot_id} on {robot.network.ipc2}: "
             f"{core.n} transducers, groups {[list(g) for g in core.schedule.groups]}, "
             f"window {core.schedule.listen_window_s * 1e3:.2f} ms, scans per {core.scan_mode}"
         )
-        sched.run(duration_s=duration_s)
+        sched.run(duration_s=duration_s, realtime_priority=REALTIME_PRIORITY)
         final = status(clock.now())
         say(
             "stopped: "

@@ -263,6 +263,17 @@ class FiringSchedule:
     def listening(self) -> Firing | None:
         return self._open
 
+    def next_event_s(self) -> float:
+        """When `step` next has something to do: the open window's close, the next cycle's
+        start, -inf for "now" (a group is ready to fire) or inf (nothing is enabled)."""
+        if self._open is not None:
+            return self._open.t_close_s
+        if self._next_fire is not None:
+            return self._next_fire
+        if self._pos == 0 and self._next_live() is None:
+            return math.inf
+        return -math.inf
+
     # -- the state machine --------------------------------------------------------------------
     def _next_live(self) -> int | None:
         """Index of the next group (from _pos) with an enabled transducer, in this cycle."""

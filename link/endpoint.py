@@ -20,6 +20,7 @@ direction exactly once.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
@@ -45,6 +46,9 @@ from omnilab.robot import Robot
 from omnilab.runtime import Clock, Scheduler, Tick
 
 ROLES = {"ipc1": ("down", "up", "ipc2"), "ipc2": ("up", "down", "ipc1")}  # tx dir, rx dir, peer
+# A sparse scheduler runs the tx task at least this often [s], so that what other threads change
+# (the peer's liveliness, a new fault profile) takes effect within it.
+HOUSEKEEPING_S = 0.02
 NO_ECHO_DELAY = 0xFFFFFFFF  # Heartbeat.echo_delay_us when no peer heartbeat was received yet
 DoneFn = Callable[[bool, str], None]
 
@@ -213,6 +217,7 @@ class SerialEndpoint:
         self._last_scan_id: int | None = None
         self._offset_known = False
         self._errors_seen = 0
+        self._tx_ran_t = -math.inf  # when the tx task last ran (sparse schedules' housekeeping)
 
         n_sensors = len(robot.sonar.transducer)
         self._n_sensors = n_sensors
@@ -226,7 +231,13 @@ class SerialEndpoint:
             flag.set()
 
         wire.set_receiver(irq)
-        scheduler.add_periodic(f"{name}-tx", scheduler.tick_s, self._tx_task, priority=priority + 1)
+        scheduler.add_periodic(
+            f"{name}-tx",
+            scheduler.tick_s,
+            self._tx_task,
+            priority=priority + 1,
+            next_due=self._tx_next_due,
+        )
         scheduler.add_periodic(
             f"{name}-heartbeat",
             self.serial.heartbeat_period_s,
@@ -327,9 +338,10 @@ class SerialEndpoint:
             self._last_error_t = now
         for frame in frames:
             self._handle(frame, now)
+        self._update_state(now)  # a valid frame (or garbage) may change it: not only time
 
     def _tx_task(self, tick: Tick) -> None:
-        now = self.clock.now()
+        now = self._tx_ran_t = self.clock.now()
         pending_faults = self._pending_faults
         if pending_faults is not None:
             self._pending_faults = None
@@ -338,6 +350,29 @@ class SerialEndpoint:
         self._retransmit(now)
         self._update_state(now)
         self.tx.tick(now)
+
+    def _tx_next_due(self) -> float:
+        """When the tx task next has work, for a sparse scheduler: bytes to pace (every tick), a
+        delayed chunk, a retransmission, or the moment the link state would change; and at
+        least every `HOUSEKEEPING_S`, for what other threads change (liveliness, fault profile).
+        """
+        if self._pending_faults is not None:
+            return -math.inf
+        now = self.clock.now()
+        due = min(self.tx.next_due_s(), self._tx_ran_t + HOUSEKEEPING_S)
+        for p in self._pending.values():
+            due = min(due, p.deadline)  # one already past makes it due now
+        if self._state_at(now)[0] != self._s.state:
+            return -math.inf
+        # Where the link state will change by time alone.
+        for since, after in (
+            (self._last_valid_t, self.serial.down_timeout_s),
+            (self._last_error_t, self.degraded_window_s),
+            (self._last_hb_t, 2 * self.serial.heartbeat_period_s),
+        ):
+            if since is not None and since + after >= now:
+                due = min(due, since + after)
+        return due
 
     def _heartbeat_task(self, tick: Tick) -> None:
         now = self.clock.now()
@@ -491,24 +526,27 @@ class SerialEndpoint:
             p.deadline = self._retry_deadline(p.cmd)
             self.send(p.cmd)
 
-    def _update_state(self, now: float) -> None:
-        s = self._s
+    def _state_at(self, now: float) -> tuple[str, str]:
+        """The link state and its reason at `now`, from what has been received."""
         timeout = self.serial.down_timeout_s
         if self.wire.peer_alive is False:
-            state, reason = "down", f"{self.peer} liveliness token gone"
-        elif self._last_valid_t is None:
-            state, reason = "down", "no valid frame yet"
-        elif now - self._last_valid_t > timeout:
-            state, reason = "down", f"no valid frame for {timeout:g} s"
-        elif self._last_error_t is not None and now - self._last_error_t < self.degraded_window_s:
-            state, reason = "degraded", "errors in the last second"
-        elif (
+            return "down", f"{self.peer} liveliness token gone"
+        if self._last_valid_t is None:
+            return "down", "no valid frame yet"
+        if now - self._last_valid_t > timeout:
+            return "down", f"no valid frame for {timeout:g} s"
+        if self._last_error_t is not None and now - self._last_error_t < self.degraded_window_s:
+            return "degraded", "errors in the last second"
+        if (
             self._last_hb_t is not None
             and now - self._last_hb_t > 2 * self.serial.heartbeat_period_s
         ):
-            state, reason = "degraded", "heartbeats late"
-        else:
-            state, reason = "up", "ok"
+            return "degraded", "heartbeats late"
+        return "up", "ok"
+
+    def _update_state(self, now: float) -> None:
+        s = self._s
+        state, reason = self._state_at(now)
         if state != s.state:
             s.state, s.state_since_s, s.state_reason = state, now, reason
             s.transitions.append((now, state, reason))

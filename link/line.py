@@ -167,6 +167,13 @@ class Transmitter:
         self.bytes_written += len(frame)
         return ok
 
+    def next_due_s(self) -> float:
+        """When `tick` next has work: every tick while bytes are queued (-inf), the first delayed
+        chunk's due time, or never (inf) on an idle line."""
+        if self._queued:
+            return -math.inf
+        return self._delayed[0][0] if self._delayed else math.inf
+
     # -- the tick -----------------------------------------------------------------------------
     def tick(self, now: float) -> None:
         if not self._queued:

@@ -172,6 +172,7 @@ class TickStats:
     skipped_ticks: int = 0  # ticks never run because of a resync (counted in overruns too)
     task_errors: int = 0
     late_max_s_total: float = 0.0
+    realtime: str = "not asked"  # how the tick thread is scheduled (Scheduler.run)
     lateness_s: np.ndarray = field(default_factory=lambda: np.zeros(4096))
     busy_s: np.ndarray = field(default_factory=lambda: np.zeros(4096))
     late_hist: list[int] = field(default_factory=lambda: [0] * (len(LATE_EDGES_US) + 1))
@@ -189,6 +190,7 @@ class TickStats:
         """Recent lateness percentiles [s], overrun counts and the whole-run histogram."""
         n = min(self.ticks, self.lateness_s.size)
         whole: dict[str, Any] = {
+            "realtime": self.realtime,
             "skipped_ticks": self.skipped_ticks,
             "late_max_s_total": self.late_max_s_total,
             "late_hist_edges_us": list(LATE_EDGES_US),
@@ -360,7 +362,8 @@ class Scheduler:
                 due = task.next_due()
                 if due == math.inf:
                     continue
-                k = max(index, math.ceil((due - start) / tick_s - 1e-6))
+                ahead = (due - start) / tick_s - index  # ticks from `index` (-inf: due now)
+                k = index if ahead <= 1e-6 else index + math.ceil(ahead - 1e-6)
             else:
                 k = index
             if task.every != 1:  # the first run of its own grid at or after k
@@ -428,7 +431,9 @@ class Scheduler:
         With `realtime_priority` the calling thread (the tick thread, and only it) asks for
         SCHED_FIFO for the run (`realtime_thread`) and gives it back at the end.
         """
-        restore = enter_realtime(realtime_priority) if realtime_priority is not None else None
+        restore = None
+        if realtime_priority is not None:
+            restore, self.stats.realtime = enter_realtime(realtime_priority)
         try:
             first = self._tick
             end = None if duration_s is None else self.deadline(self._tick) + duration_s
@@ -475,10 +480,7 @@ def _set_timer_slack(ns: int) -> bool:
         return False
 
 
-realtime_status = "not asked"  # the last outcome of enter_realtime, for the hosts' logs
-
-
-def enter_realtime(priority: int) -> Callable[[], None]:
+def enter_realtime(priority: int) -> tuple[Callable[[], None], str]:
     """SCHED_FIFO at `priority` for the calling thread only; returns how to undo it.
 
     Only the tick thread asks: Zenoh's threads and any thread started later by the tick thread
@@ -486,15 +488,14 @@ def enter_realtime(priority: int) -> Callable[[], None]:
     normal one to give back the GIL for long; the interpreter's switch interval is cut to
     `REALTIME_SWITCH_INTERVAL_S` so that a thread holding the GIL hands it over soon. Without
     root, CAP_SYS_NICE or an rtprio limit (or with OMNILAB_NO_REALTIME set) the thread runs at
-    normal priority with a 1 ns timer slack. `realtime_status` says which happened.
+    normal priority with a 1 ns timer slack. The message says which happened.
     """
-    global realtime_status
     old_interval = sys.getswitchinterval()
     sys.setswitchinterval(min(old_interval, REALTIME_SWITCH_INTERVAL_S))
     _set_timer_slack(1)
     policy = None
     if os.environ.get("OMNILAB_NO_REALTIME"):
-        realtime_status = "real-time scheduling disabled by OMNILAB_NO_REALTIME (timer slack 1 ns)"
+        status = "real-time scheduling disabled by OMNILAB_NO_REALTIME (timer slack 1 ns)"
     else:
         try:
             policy = os.sched_getscheduler(0), os.sched_getparam(0)
@@ -503,10 +504,10 @@ def enter_realtime(priority: int) -> Callable[[], None]:
                 os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0),
                 os.sched_param(priority),
             )
-            realtime_status = f"tick thread at SCHED_FIFO priority {priority}"
+            status = f"tick thread at SCHED_FIFO priority {priority}"
         except (AttributeError, PermissionError, OSError) as exc:
             policy = None
-            realtime_status = (
+            status = (
                 f"tick thread without real-time priority ({exc.__class__.__name__}: {exc}; "
                 "timer slack 1 ns)"
             )
@@ -517,7 +518,7 @@ def enter_realtime(priority: int) -> Callable[[], None]:
             with contextlib.suppress(OSError):
                 os.sched_setscheduler(0, policy[0], policy[1])
 
-    return restore
+    return restore, status
 
 
 def try_realtime(priority: int = 50) -> str:

@@ -150,3 +150,20 @@ def test_windows_close_on_a_coarse_tick(robot: Robot) -> None:
             closes.append(k * 0.005 - step.closed.t_fire_s)
     assert closes and min(closes) >= WINDOW_S - 1e-9
     assert max(closes) == pytest.approx(0.030)
+
+
+def test_next_event_is_the_window_close_then_the_next_group(robot: Robot) -> None:
+    """What a sparse scheduler sleeps until: a window closes WINDOW_S after its group fired,
+    and the next group fires in the same step; with everything disabled, nothing is due."""
+    sched = FiringSchedule.from_sonar(robot.sonar)
+    assert sched.next_event_s() == -math.inf  # nothing fired yet: the first group is due now
+    first = sched.step(0.0).fired
+    assert first is not None
+    assert sched.next_event_s() == pytest.approx(WINDOW_S)
+    assert sched.step(0.010).fired is None  # mid-window: nothing happens
+    step = sched.step(WINDOW_ON_TICKS_S)
+    assert step.closed is not None and step.fired is not None
+    assert sched.next_event_s() == pytest.approx(WINDOW_ON_TICKS_S + WINDOW_S)
+    sched.set_enabled([False] * 8)
+    sched.step(1.0)  # closes the open window and ends the cycle
+    assert sched.next_event_s() == math.inf

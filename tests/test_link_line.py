@@ -30,10 +30,16 @@ class Pair:
         return SonarScan(i, int(self.clock.now() * 1e6), (400 + i % 50,) * 8, 0xFF, 0xFF)
 
 
-def make_pair(overrides: list[str] | None = None, *, seed: int = 1, tick_s: float = 0.001) -> Pair:
+def make_pair(
+    overrides: list[str] | None = None,
+    *,
+    seed: int = 1,
+    tick_s: float = 0.001,
+    sparse: bool = False,
+) -> Pair:
     robot = load_robot(None, overrides or [])
     clock = VirtualClock()
-    sched = Scheduler(clock, tick_s)
+    sched = Scheduler(clock, tick_s, sparse=sparse)
     a, b = memory_line()
     pair = Pair(
         clock,
@@ -218,3 +224,23 @@ def test_a_virtual_run_is_reproducible_bit_for_bit() -> None:
     assert a == b
     assert a != c
     assert a[1]["crc_errors"] and a[1]["gaps"]  # the faults did something
+
+
+@pytest.mark.parametrize("profile", ["", "cut=0.5s@0.6s", "drop=0.2,ber=1e-4"])
+def test_a_sparse_schedule_delivers_exactly_what_a_dense_one_does(profile: str) -> None:
+    """IPC-2 wakes only for work (runtime `sparse`): the same scans must arrive at the same
+    times, and the link must change state at the same moments, as on a tick every 1 ms."""
+
+    def run(sparse: bool) -> tuple[list[SonarScan], list[float], list[tuple[float, str, str]]]:
+        pair = make_pair(sparse=sparse)
+        if profile:
+            faults = parse_link_faults(profile)
+            pair.ipc1.set_faults(faults)
+            pair.ipc2.set_faults(faults)
+        with_scans(pair, 0.03)
+        pair.sched.run(duration_s=2.0)
+        return pair.scans, pair.scan_times, list(pair.ipc1.stats.transitions)
+
+    dense, sparse = run(False), run(True)
+    assert len(dense[0]) >= 10  # 66 scans sent in 2 s; the faults lose some, drop=0.2 most
+    assert sparse == dense

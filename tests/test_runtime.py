@@ -3,6 +3,7 @@ wall-clock pacing sleeps rather than spins."""
 
 from __future__ import annotations
 
+import math
 import resource
 import threading
 import time
@@ -250,3 +251,18 @@ def test_realtime_run_gives_the_policy_back():
     before = os.sched_getscheduler(0)
     sched.run(max_ticks=3, realtime_priority=10)
     assert os.sched_getscheduler(0) == before
+
+
+def test_sparse_task_due_now_runs_every_tick_and_idle_ones_never():
+    sched = Scheduler(VirtualClock(), 0.001, sparse=True)
+    busy: list[int] = []
+    idle: list[int] = []
+    sched.add_periodic(
+        "busy", 0.001, lambda t: busy.append(t.index), priority=1, next_due=lambda: -math.inf
+    )
+    sched.add_periodic(
+        "idle", 0.001, lambda t: idle.append(t.index), priority=2, next_due=lambda: math.inf
+    )
+    sched.run(max_ticks=5)
+    assert busy == [0, 1, 2, 3, 4]
+    assert idle == []
