@@ -1,7 +1,8 @@
 """The IPC-1 process: the Controller on the wall clock at 1 kHz, wired to Zenoh in a few lines.
 
-Everything is built from the robot description: a Scheduler on WallClock(spin_s=0.0002) ticking
-every `rates.servo_period_s`, the serial endpoint (its receive task is the sensor-receive event
+Everything is built from the robot description: a Scheduler on the sleep-only WallClock
+ticking every `rates.servo_period_s` (its thread alone at SCHED_FIFO where the system allows),
+the serial endpoint (its receive task is the sensor-receive event
 task, run when the line's receive interrupt sets its flag), the drive bus, and the Controller's
 tasks in the paper's priority order (executive.py lists them).
 
@@ -34,6 +35,8 @@ from link.session import close_all, open_session
 from link.zenoh_wire import LinkControl, ZenohWire
 from omnilab.robot import Robot
 from omnilab.runtime import Scheduler, Tick, WallClock, try_realtime
+
+REALTIME_PRIORITY = 50  # SCHED_FIFO of the servo tick thread (the world's is the same)
 
 
 class ZenohDriveBus:
@@ -140,7 +143,7 @@ def run_ipc1(
         print(f"[ipc1] {text}", file=stream, flush=True)
 
     keys = Keys.of(robot.network)
-    clock = WallClock(spin_s=0.0002)
+    clock = WallClock()
     sched = Scheduler(
         clock,
         robot.rates.servo_period_s,
@@ -222,7 +225,7 @@ def run_ipc1(
             f"{robot.rates.ticks(robot.rates.kinematics_period_s)} ticks, controller "
             f"'{robot.servo.controller}', drive bus {robot.network.drive_bus}"
         )
-        sched.run(duration_s=duration_s)
+        sched.run(duration_s=duration_s, realtime_priority=REALTIME_PRIORITY)
         final = {
             **sched.stats.summary(),
             "drive_states": controller.drive_states,

@@ -47,6 +47,8 @@ from sim.plant import Plant
 from sim.sonar import SonarModel
 from sim.worldfile import Box, Circle, Wall, World
 
+REALTIME_PRIORITY = 50  # SCHED_FIFO of the physics tick thread (IPC-1's servo: the same)
+
 _SHAPES: dict[str, type[Wall] | type[Box] | type[Circle]] = {
     "wall": Wall,
     "box": Box,
@@ -337,7 +339,7 @@ def run_world(
     # falls behind its controller's plan and the servo pushes it hard (false overloads). It steps
     # the missed physics ticks back to back (about 80 us each) for up to half a second.
     sched = Scheduler(
-        clock or WallClock(spin_s=0.0002),
+        clock or WallClock(),
         robot.rates.physics_period_s,
         max_catchup_ticks=round(0.5 / robot.rates.physics_period_s),
     )
@@ -420,7 +422,7 @@ def run_world(
             f"on {robot.network.world}, {1 / robot.rates.physics_period_s:.0f} Hz, "
             f"{core.plant.substeps} substeps, drive bus {drive.name}"
         )
-        sched.run(duration_s=duration_s)
+        sched.run(duration_s=duration_s, realtime_priority=REALTIME_PRIORITY)
         stats: dict[str, Any] = {
             "world_time_s": core.plant.t,
             **sched.stats.summary(),
