@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import json
 import math
 import os
@@ -57,6 +58,7 @@ P99_BUSY_LIMIT_US = 500.0  # beside one CPU-bound process
 JOG_FLIP_S = 2.0  # forward, then back, for this long each: 0.4 m at 0.2 m/s, the room is 8 m
 JOG_RESEND_S = 0.1  # well inside limits.jog_deadman_s (0.6 s); the console resends at 0.1 s
 SETTLE_S = 1.5  # after a phase's driver starts, before its window
+REPORT_WAIT_S = 5.0  # for each end's snapshot: sim/status comes at 1 Hz, late on a busy box
 OVERFLOW_EDGE_US = 1e8  # a last edge this large stands for infinity
 
 # Which task's runs are checked against elapsed / period, per host.
@@ -77,6 +79,29 @@ def stat_ticks(stat_text: str) -> int:
     """
     fields = stat_text.rsplit(")", 1)[1].split()
     return int(fields[11]) + int(fields[12])
+
+
+POLICY = {0: "SCHED_OTHER", 1: "SCHED_FIFO", 2: "SCHED_RR", 3: "SCHED_BATCH", 5: "SCHED_IDLE"}
+
+
+def stat_policy(stat_text: str) -> tuple[str, int]:
+    """(scheduling policy, real-time priority) from one /proc/.../stat line (fields 41, 40)."""
+    fields = stat_text.rsplit(")", 1)[1].split()
+    policy = int(fields[38])
+    return POLICY.get(policy, str(policy)), int(fields[37])
+
+
+def realtime_threads(pid: int) -> list[str]:
+    """'name (tid): SCHED_FIFO 50' for every thread of `pid` not on the normal policy."""
+    out = []
+    with contextlib.suppress(OSError):
+        for task in sorted(Path(f"/proc/{pid}/task").iterdir(), key=lambda p: int(p.name)):
+            with contextlib.suppress(OSError, IndexError, ValueError):
+                policy, prio = stat_policy((task / "stat").read_text())
+                if policy != "SCHED_OTHER":
+                    name = (task / "comm").read_text().strip()
+                    out.append(f"{name} ({task.name}): {policy} {prio}")
+    return out
 
 
 def read_threads(pid: int) -> dict[int, tuple[str, int]]:
@@ -335,11 +360,17 @@ class _Monitor:
             estops = [e for m, e in self.events if t0 <= m <= t1 and e.get("event") == "estop"]
             modes = [(mode, why) for m, mode, why in self.modes if t0 <= m <= t1]
         in_estop = [why for mode, why in modes if mode == "estop"]
+        # IPC-1 entering `paused` (from any other mode): a mission's obstacle stop, or a stop
+        # nobody asked for (a drive bus that went quiet) when idle or jogging.
+        pauses = sum(
+            1 for (m0, _), (m1, _) in itertools.pairwise(modes) if m1 == "paused" and m0 != "paused"
+        )
         return {
             "estop_events": len(estops),
             "estop_messages": [str(e.get("message", "")) for e in estops][:5],
             "reports_in_estop": len(in_estop),
             "estop_reasons": sorted(set(in_estop))[:5],
+            "pauses": pauses,
             "modes": sorted({mode for mode, _ in modes}),
             "reasons": sorted({f"{mode}: {why}" for mode, why in modes if mode != "idle"})[:8],
         }
@@ -417,21 +448,20 @@ class _Platform:
         """The private tmux server (the pseudo-terminal's other end): measured, not in the sum."""
         return int(self.tmux.pane("#{pid}") or 0) if self.tmux else 0
 
-    def realtime(self) -> dict[str, str]:
-        """What each host said about real-time scheduling at start (its log's first lines)."""
-        out = {}
-        for host in HOSTS:
-            log = self.work / "run" / f"{'world' if host == 'world' else host}.log"
-            try:
-                text = log.read_text(errors="replace")
-            except OSError:
-                continue
-            m = re.search(
-                r"(running with SCHED_FIFO[^\n]*|running without real-time[^\n]*"
-                r"|real-time scheduling disabled[^\n]*)",
-                text,
-            )
-            out[host] = m.group(1) if m else "not said"
+    def realtime(self) -> dict[str, Any]:
+        """Each process's threads not on the normal policy (from /proc: what it got, not what
+        it asked for), and what its log says about real-time scheduling."""
+        out: dict[str, Any] = {}
+        for name, pid in self.pids.items():
+            out[name] = {"threads": realtime_threads(pid)}
+            log = self.work / "run" / f"{name}.log"
+            with contextlib.suppress(OSError):
+                said = [
+                    line.strip()
+                    for line in log.read_text(errors="replace").splitlines()[:40]
+                    if re.search(r"SCHED_FIFO|real-time|realtime", line)
+                ]
+                out[name]["log"] = said[:3]
         return out
 
     def ipc1_mode(self) -> str:
@@ -555,11 +585,11 @@ def _measure(platform: _Platform, phase: str, busy: int, window_s: float) -> dic
             load0 = os.getloadavg()
             t0 = time.monotonic()
             cpu0 = {name: read_threads(pid) for name, pid in everyone.items()}
-            snap0 = {h: mon.next_report(h, t0, 2.5) for h in HOSTS}
+            snap0 = {h: mon.next_report(h, t0, REPORT_WAIT_S) for h in HOSTS}
             time.sleep(max(0.0, window_s - (time.monotonic() - t0)))
             t1 = time.monotonic()
             cpu1 = {name: read_threads(pid) for name, pid in everyone.items()}
-            snap1 = {h: mon.next_report(h, t1, 2.5) for h in HOSTS}
+            snap1 = {h: mon.next_report(h, t1, REPORT_WAIT_S) for h in HOSTS}
             t_end = time.monotonic()
             load1 = os.getloadavg()
         finally:
@@ -611,9 +641,9 @@ def measure_variant(
     try:
         platform.start()
         result["startup_s"] = platform.startup_s
-        result["realtime"] = platform.realtime()
         result["pids"] = dict(platform.pids)
         time.sleep(2.0)  # imports and first connections are over
+        result["realtime"] = platform.realtime()  # once the tick threads have asked for it
         for busy in busy_levels:
             for phase in phases if busy == 0 else [p for p in phases if p in BUSY_PHASES]:
                 tag = f"{phase} busy{busy}"
@@ -649,7 +679,6 @@ def _profile(platform: _Platform, window_s: float, folder: Path) -> dict[str, An
                 spy,
                 "record",
                 "--nonblocking",
-                "--threads",
                 "-d",
                 str(seconds),
                 "-p",
@@ -672,7 +701,8 @@ def _profile(platform: _Platform, window_s: float, folder: Path) -> dict[str, An
             if path.exists():
                 out[name] = {"file": str(path), "top": top_functions(path.read_text())}
             else:
-                out[name] = {"error": err.decode(errors="replace").strip()[-300:]}
+                why = err.decode(errors="replace").strip()[-300:]
+                out[name] = {"error": f"py-spy exited {proc.returncode}: {why}"}
     finally:
         for proc, _ in procs.values():
             if proc.poll() is None:
@@ -763,6 +793,14 @@ def _figures(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
                         ratio, "", 0.999, "0.999 (runs = elapsed / period)", at_least=True
                     )
             s = ph["safety"]
+            if ph["phase"] != "mission":  # a mission may pause for an obstacle; idle or jog not
+                f[f"{pre}: IPC-1 pauses"] = figure(
+                    s["pauses"],
+                    "",
+                    0,
+                    "0 when idle or jogging"
+                    + ("; " + "; ".join(r for r in s["reasons"] if r.startswith("paused"))[:80]),
+                )
             f[f"{pre}: e-stops"] = figure(
                 s["estop_events"] + (1 if s["reports_in_estop"] and not s["estop_events"] else 0),
                 "",
@@ -830,10 +868,11 @@ def _source() -> dict[str, Any]:
             )
         except (OSError, subprocess.TimeoutExpired):
             return ""
-        return out.stdout.strip()
+        return out.stdout
 
-    modified = [line[3:] for line in git("status", "--porcelain").splitlines() if line[:2] != "??"]
-    return {"head": git("rev-parse", "--short", "HEAD"), "modified": modified}
+    status = git("status", "--porcelain").splitlines()
+    modified = [line[3:] for line in status if line[:2] != "??"]
+    return {"head": git("rev-parse", "--short", "HEAD").strip(), "modified": modified}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -14,6 +14,7 @@ from bench.platform import (
     hist_quantile,
     read_threads,
     run,
+    stat_policy,
     stat_ticks,
     top_functions,
     window_lateness,
@@ -156,6 +157,13 @@ def test_stat_line_with_spaces_and_parentheses_in_the_name() -> None:
     fields = ["S", "1", "2", "3", "4", "5", "6", "7", "8", "9", "10", "123", "45", "0"]
     line = "42 (a (b) c) " + " ".join(fields)
     assert stat_ticks(line) == 123 + 45
+
+
+def test_stat_policy_reads_fields_40_and_41() -> None:
+    # fields 3..39 after the name, then rt_priority (40) = 50 and policy (41) = 1 (SCHED_FIFO)
+    line = "7 (tick (rt)) " + " ".join(["0"] * 37 + ["50", "1", "0"])
+    assert stat_policy(line) == ("SCHED_FIFO", 50)
+    assert stat_policy("7 (x) " + " ".join(["0"] * 40)) == ("SCHED_OTHER", 0)
 
 
 def test_read_threads_of_this_process_has_its_main_thread() -> None:
