@@ -1,5 +1,8 @@
 """IPC-1 noticing a quiet drive bus: the hold, the events, the paused mission, the clean return.
 
+The last tests run the real processes (world, IPC-2, IPC-1 on free loopback ports): a mission on
+the Zenoh drive bus, and a world stopped with SIGSTOP for 0.3 s under a jog on the shm bus.
+
 In-process (tests/ipc1_harness.Rig: the Controller and the world's Plant on one virtual clock,
 1 ms ticks). The drive bus here can go quiet: while quiet it keeps returning the last state it
 delivered (what the shm and Zenoh buses do when nothing new arrives), duties still reach the plant.
@@ -9,17 +12,25 @@ stale_drive_ticks reaches ceil(0.020 / 0.001) = 20, i.e. on the 20th tick withou
 
 from __future__ import annotations
 
+import json
 import math
-from collections.abc import Sequence
+import signal
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
 from typing import Any
 
 import pytest
+import zenoh
+from integration.harness import Stack
 from ipc1_harness import Rig, SimDrive
 
 from ipc1_control.bases import Mode
 from ipc1_control.executive import DRIVE_LOST
 from link.bus import DriveState
 from omnilab.errors import ConfigError
+from omnilab.launcher import ProcessGroup, wait_for
 from omnilab.robot import Robot, load_robot
 from omnilab.runtime import Tick
 from sim.plant import Plant
@@ -214,3 +225,108 @@ def test_drive_bus_is_shm_or_zenoh() -> None:
         load_robot(None, ["network.drive_bus=udp"])
     message = str(info.value)
     assert "network.drive_bus" in message and "'shm'" in message and "'zenoh'" in message
+
+
+# -- real processes ----------------------------------------------------------------------------
+
+
+@pytest.fixture
+def stack(processes: ProcessGroup, net_overrides: list[str], tmp_path: Path) -> Iterator[Stack]:
+    s = Stack(processes, net_overrides, tmp_path)
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+class SimStatus:
+    """The world's 1 Hz `sim/status` reports."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.reports: list[dict[str, Any]] = []
+        self._lock = threading.Lock()
+
+        def on_status(sample: zenoh.Sample) -> None:
+            with self._lock:
+                self.reports.append(json.loads(sample.payload.to_bytes()))
+
+        self.sub = session.declare_subscriber(key, on_status)
+
+    @property
+    def latest(self) -> dict[str, Any] | None:
+        with self._lock:
+            return self.reports[-1] if self.reports else None
+
+    def close(self) -> None:
+        self.sub.undeclare()
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(120)
+def test_a_mission_runs_on_the_zenoh_drive_bus(stack: Stack) -> None:
+    stack.up(sets=["network.drive_bus=zenoh"])
+    assert stack.session is not None
+    status = SimStatus(stack.session, stack.keys.sim_status)
+    try:
+        stack.require(lambda: status.latest is not None, 10.0, "sim/status")
+        latest = status.latest
+        assert latest is not None and latest["drive_bus"] == "zenoh"
+        assert {"t", "scheduler", "counters"} <= set(latest)
+        start = stack.settle()
+        t0 = time.monotonic()
+        assert stack.client.start_text("speed 0.3\nline by 0.5 0\n")["ok"]
+        stack.wait_event("mission_done", 30.0, after_t=t0)
+        end = stack.settle()
+        # 0.5 m along the robot's x from where it stood (the empty room's start faces +x);
+        # the in-position band and roller slip leave a few millimetres (test_missions: 6 cm
+        # over metres of driving).
+        assert math.hypot(end.x - start.x - 0.5, end.y - start.y) < 0.02, (end, start)
+        assert stack.find("estop") is None
+    finally:
+        status.close()
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(120)
+def test_a_world_stopped_for_0_3_s_under_a_jog_is_a_hold_not_an_estop(stack: Stack) -> None:
+    stack.up(roles=("sim", "ipc1"))  # the default drive bus: shm
+    assert stack.session is not None
+    status = SimStatus(stack.session, stack.keys.sim_status)
+    try:
+        stack.require(lambda: status.latest is not None, 10.0, "sim/status")
+        assert (status.latest or {})["drive_bus"] == "shm"
+        client = stack.client
+        assert client.speed(0.2)["ok"]
+
+        def jog_for(seconds: float) -> None:
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                assert client.jog("forward")["ok"]  # a held key: repeats within the deadman
+                time.sleep(0.1)
+
+        jog_for(1.0)
+        t_stop = time.monotonic()
+        stack.group.signal("sim", signal.SIGSTOP)
+        try:
+            time.sleep(0.3)
+        finally:
+            stack.group.signal("sim", signal.SIGCONT)
+        jog_for(1.0)
+        lost = stack.wait_event("drive_lost", 5.0)
+        back = stack.wait_event("drive_back", 5.0)
+        # The hold began after the timeout and ended when the world ran again: the quiet spell
+        # is the 0.3 s stop (load can lengthen it; it cannot be shorter than the timeout).
+        assert lost["t"] <= back["t"]
+        assert robot_timeout(stack) <= back["quiet_s"] < 3.0, back
+        assert stack.find("estop") is None, stack.logs()
+        report = stack.status()
+        assert report["mode"] != "estop" and not report["executive"]["drive_lost"]
+        assert wait_for(lambda: time.monotonic() - t_stop > 1.0, 2.0)
+        # The robot drove on after the hold (the jog was taken up again).
+        assert stack.truth.speed_m_s() > 0.05 or stack.status()["mode"] == "jog"
+    finally:
+        status.close()
+
+
+def robot_timeout(stack: Stack) -> float:
+    return stack.robot.amplifier.drive_timeout_s
