@@ -104,6 +104,28 @@ def realtime_threads(pid: int) -> list[str]:
     return out
 
 
+def read_machine() -> list[int]:
+    """The aggregate `cpu` line of /proc/stat: ticks per state since boot, all CPUs."""
+    try:
+        first = Path("/proc/stat").read_text().splitlines()[0]
+    except (OSError, IndexError):
+        return []
+    return [int(x) for x in first.split()[1:]]
+
+
+def machine_busy_cores(before: Sequence[int], after: Sequence[int]) -> float | None:
+    """Cores the whole machine kept busy between two /proc/stat reads (everything but idle
+    and iowait, fields 4 and 5), scaled by the CPU count: how crowded the box was."""
+    if len(before) < 5 or len(after) < 5:
+        return None
+    d = [b - a for a, b in zip(before, after, strict=False)]
+    total = sum(d[:8])  # user nice system idle iowait irq softirq steal (guest is in user)
+    if total <= 0:
+        return None
+    idle = d[3] + d[4]
+    return (total - idle) / total * (os.cpu_count() or 1)
+
+
 def read_threads(pid: int) -> dict[int, tuple[str, int]]:
     """{tid: (thread name, utime + stime ticks)} of every thread of `pid`; {} once it is gone."""
     out: dict[int, tuple[str, int]] = {}
@@ -585,10 +607,12 @@ def _measure(platform: _Platform, phase: str, busy: int, window_s: float) -> dic
             load0 = os.getloadavg()
             t0 = time.monotonic()
             cpu0 = {name: read_threads(pid) for name, pid in everyone.items()}
+            machine0 = read_machine()
             snap0 = {h: mon.next_report(h, t0, REPORT_WAIT_S) for h in HOSTS}
             time.sleep(max(0.0, window_s - (time.monotonic() - t0)))
             t1 = time.monotonic()
             cpu1 = {name: read_threads(pid) for name, pid in everyone.items()}
+            machine1 = read_machine()
             snap1 = {h: mon.next_report(h, t1, REPORT_WAIT_S) for h in HOSTS}
             t_end = time.monotonic()
             load1 = os.getloadavg()
@@ -619,6 +643,7 @@ def _measure(platform: _Platform, phase: str, busy: int, window_s: float) -> dic
     out["safety"] = mon.between(t0, t_end)
     out["driver_error"] = driver.error
     out["load_average"] = {"start": list(load0), "end": list(load1)}
+    out["machine_busy_cores"] = machine_busy_cores(machine0, machine1)
     return out
 
 
@@ -736,7 +761,8 @@ def _figures(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
         if "error" in v:
             f[f"{vname}: error"] = figure(None, "", None, v["error"].splitlines()[0][:80])
             continue
-        f[f"{vname}: start-up to on screen"] = figure(v.get("startup_s"), "s", 5.0, "5 s")
+        what = "the console shows the robot" if vname == "console" else "every host is up"
+        f[f"{vname}: start-up until {what}"] = figure(v.get("startup_s"), "s", 5.0, "5 s")
         for tag, ph in v.get("phases", {}).items():
             busy = ph["busy_processes"]
             load = ph["load_average"]["end"][0]
@@ -747,6 +773,10 @@ def _figures(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
             else:
                 lim, text = None, f"hosts only: no target (load {load:.2f})"
             f[f"{pre}: CPU platform"] = figure(ph["platform_cores"], "cores", lim, text)
+            busy_m = ph.get("machine_busy_cores")
+            f[f"{pre}: whole machine busy"] = figure(
+                busy_m, "cores", None, f"of {os.cpu_count()}: everyone's, this platform included"
+            )
             if busy == 0:
                 for name, c in ph["cpu"].items():
                     if name in ("terminal (tmux)",) or name.startswith("busy"):

@@ -12,6 +12,7 @@ from bench.platform import (
     busy_processes,
     cpu_window,
     hist_quantile,
+    machine_busy_cores,
     read_threads,
     run,
     stat_policy,
@@ -164,6 +165,17 @@ def test_stat_policy_reads_fields_40_and_41() -> None:
     line = "7 (tick (rt)) " + " ".join(["0"] * 37 + ["50", "1", "0"])
     assert stat_policy(line) == ("SCHED_FIFO", 50)
     assert stat_policy("7 (x) " + " ".join(["0"] * 40)) == ("SCHED_OTHER", 0)
+
+
+def test_machine_busy_is_everything_but_idle_and_iowait() -> None:
+    import os
+
+    # user nice system idle iowait irq softirq steal: 300 of 1000 ticks busy (idle 600 and
+    # iowait 100 are not), so 0.3 of every CPU
+    before = [0] * 10
+    after = [200, 0, 80, 600, 100, 10, 10, 0, 0, 0]
+    assert machine_busy_cores(before, after) == pytest.approx(0.3 * (os.cpu_count() or 1))
+    assert machine_busy_cores([], after) is None
 
 
 def test_read_threads_of_this_process_has_its_main_thread() -> None:
