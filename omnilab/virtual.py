@@ -4,9 +4,10 @@ The three hosts keep their own code and their own `Scheduler`, exactly as their 
 them (sim/process.py, ipc2_sonar/host.py, ipc1_control/host.py), with Zenoh replaced by
 in-memory hand-overs:
 
-* drive bus: IPC-1's `send_duties` encodes the same `drive/cmd` bytes and leaves them where the
-  world's subscriber would (`WorldCore.latest_cmd`); the world's physics task leaves its encoded
-  `drive/state` where IPC-1's subscriber would; each side decodes at its own next tick;
+* drive bus: IPC-1's `send_duties` leaves a `DriveCommand` object where the world's physics task
+  takes it (`WorldCore.tick_command`), which hands back a `DriveState` object for IPC-1's next
+  servo tick: no encode/decode, with the wire's float32 rounding of duties and currents kept, so
+  the run is the one the `drive/cmd` and `drive/state` payloads gave;
 * sonar bus: IPC-2's `DirectPinger` asks the world's `SonarModel` at once (a world answering
   inside the listening window), under the world's lock like the `sonar/ping` queryable;
 * serial line: a `memory_line()` pair under two `SerialEndpoint`s, paced at the modelled baud
@@ -39,6 +40,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import struct
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -51,7 +53,7 @@ from ipc1_control.commands import CommandError, parse_command
 from ipc1_control.executive import PRIO_SENSOR, Controller
 from ipc1_control.tasks.mission import Mission
 from ipc2_sonar.core import DirectPinger, SonarCore
-from link.bus import BusError, DriveCommand, DriveState, decode_drive_state, encode_drive_command
+from link.bus import DriveCommand, DriveState
 from link.endpoint import SerialEndpoint
 from link.faults import LinkFaults, parse_link_faults
 from link.line import memory_line
@@ -80,36 +82,46 @@ def new_recorder(metadata: dict[str, str]) -> Recorder:
 
 
 class MemoryDriveBus:
-    """IPC-1's drive bus in memory: the same encoded payloads as `ZenohDriveBus`, no Zenoh.
+    """IPC-1's drive bus in memory: `DriveCommand` and `DriveState` objects, no bytes, no Zenoh.
 
-    `send_duties` stores the `drive/cmd` bytes in the world core (its subscriber's only work);
-    `publish_state` is the world's `drive/state` put; `latest_state` decodes lazily, once per
-    new payload, and keeps the last good state on a bad one (count and drop).
+    The objects carry what the wire would: duties and currents rounded to float32 (the f32
+    fields of link/bus.py), counts, sequence numbers, times and the watchdog flag exact, so
+    the run is the one the encoded payloads gave, bit for bit, without an encode and a decode
+    on each side every millisecond. `send_duties` leaves the newest command where the world's
+    physics task takes it (`command`); `publish_state` is the world's `drive/state` put.
     """
 
     def __init__(self, world: WorldCore):
         self.world = world
-        self._raw: bytes | None = None
-        self._decoded_from: bytes | None = None
+        self.command: DriveCommand | None = None
         self._state: DriveState | None = None
-        self.bad_states = 0
+        self._f32: dict[int, struct.Struct] = {}
+        self.bad_states = 0  # as the Zenoh bus's counter: nothing here can be malformed
         self.seq = 0
+
+    def _round_f32(self, values: Sequence[float]) -> tuple[float, ...]:
+        """The values as float32 round-trips, as packed into and unpacked from a payload."""
+        n = len(values)
+        codec = self._f32.get(n)
+        if codec is None:
+            codec = self._f32[n] = struct.Struct(f"<{n}f")
+        return codec.unpack(codec.pack(*values))
 
     def send_duties(self, duties: Sequence[float], t_s: float) -> None:
         self.seq = (self.seq + 1) & 0xFFFFFFFF
-        self.world.latest_cmd = encode_drive_command(DriveCommand(self.seq, t_s, tuple(duties)))
+        self.command = DriveCommand(self.seq, t_s, self._round_f32(duties))
 
-    def publish_state(self, raw: bytes) -> None:
-        self._raw = raw
+    def publish_state(self, state: DriveState) -> None:
+        self._state = DriveState(
+            state.seq,
+            state.cmd_seq,
+            state.t,
+            state.counts,
+            self._round_f32(state.currents_a),
+            state.watchdog,
+        )
 
     def latest_state(self) -> DriveState | None:
-        raw = self._raw
-        if raw is not None and raw is not self._decoded_from:
-            self._decoded_from = raw
-            try:
-                self._state = decode_drive_state(raw)
-            except BusError:
-                self.bad_states += 1
         return self._state
 
 
@@ -224,8 +236,10 @@ class VirtualRun:
         self.drive = MemoryDriveBus(self.world)
         core = self.world
 
+        drive = self.drive
+
         def physics(_tick: Tick) -> None:
-            self.drive.publish_state(core.tick())
+            drive.publish_state(core.tick_command(drive.command))
 
         self.world_sched.add_periodic("physics", robot.rates.physics_period_s, physics, priority=0)
 
@@ -294,6 +308,12 @@ class VirtualRun:
             self.controller.set_pose(Pose2D(s.x_m, s.y_m, math.radians(s.heading_deg)))
         self.ticks = 0
         self._wall0: float | None = None  # wall clock at the first step (for wall_s only)
+        # One loop for the three hosts (`step`), when they share the base tick.
+        self._hosts = (self.world_sched, self.ipc2_sched, self.ipc1_sched)
+        self._one_tick = all(s.tick_s == self.world_sched.tick_s for s in self._hosts)
+        self._loop: list[tuple[Any, Scheduler, Callable[[], float] | None]] | None = None
+        self._task_count = 0
+        self._t0: float | None = None
         self._replies: list[dict[str, Any]] = []
 
     # -- recording ------------------------------------------------------------------------------
@@ -371,16 +391,67 @@ class VirtualRun:
             self.step()
         return False
 
+    def _one_loop(self) -> list[tuple[Any, Scheduler, Callable[[], float] | None]]:
+        """Every host's tasks in one list, world then IPC-2 then IPC-1, each host's in its
+        priority order: what the three `Scheduler.step`s run in a millisecond, in that order
+        (with a sparse task's `next_due`, which a sparse scheduler asks before running it)."""
+        self._task_count = sum(len(s._tasks) for s in self._hosts)
+        return [
+            (task, sched, getattr(task, "next_due", None))
+            for sched in self._hosts
+            for task in sched._tasks
+        ]
+
     def step(self) -> None:
-        """One virtual millisecond: world, IPC-2, IPC-1, observer (see the module docstring)."""
+        """One virtual millisecond: world, IPC-2, IPC-1, observer (see the module docstring).
+
+        One loop runs the three hosts' tasks (`_one_loop`) with one `Tick`, instead of three
+        `Scheduler.step`s: each task sees the tick, runs and is counted as its own scheduler
+        would, and each scheduler counts the tick with the lateness and busy time a virtual
+        clock gives (both 0: the clock does not move within a tick; task costs on it are 0,
+        so `worst_s` stays 0 as the scheduler's own timer would leave it).
+        """
         if self._wall0 is None:
             self._wall0 = time.perf_counter()
-        self.world_sched.step()  # moves the clock to this tick's deadline
-        self.ipc2_sched.step()
-        self.ipc1_sched.step()
-        if self.ticks % self._record_every == 0 and self.recorder.active:
+        hosts = self._hosts
+        if self._t0 is None:
+            self._t0 = hosts[0].deadline(0)  # the time line starts now, for every host
+            for sched in hosts[1:]:
+                sched.deadline(0)
+        index = self.ticks
+        if not self._one_tick:  # hosts on different base ticks: each its own scheduler
+            for sched in hosts:
+                sched.step()
+        else:
+            if self._loop is None or sum(len(s._tasks) for s in hosts) != self._task_count:
+                self._loop = self._one_loop()
+            tick_s = hosts[0].tick_s  # every host's (`_one_tick`)
+            deadline = self._t0 + index * tick_s
+            self.clock.sleep_until(deadline)
+            tick = Tick(index=index, t=deadline, period_s=tick_s)
+            for task, sched, next_due in self._loop:
+                flag = task.flag
+                if flag is not None:
+                    if not flag.take():
+                        continue
+                elif (task.every != 1 and (index - task.offset) % task.every != 0) or (
+                    next_due is not None and next_due() > deadline + 1e-9
+                ):
+                    continue
+                try:
+                    task.fn(tick)
+                except Exception as exc:  # as Scheduler: a task never takes its host down
+                    task.errors += 1
+                    sched.stats.task_errors += 1
+                    if sched.on_error is not None:
+                        sched.on_error(task.name, exc)
+                task.runs += 1
+            for sched in hosts:
+                sched._tick = index + 1
+                sched.stats.record(0.0, 0.0)
+        if index % self._record_every == 0 and self.recorder.active:
             self._record_truth(self.clock.now())
-        self.ticks += 1
+        self.ticks = index + 1
 
     @property
     def t(self) -> float:
