@@ -43,6 +43,7 @@ class Child:
     log_path: Path
     popen: subprocess.Popen[bytes]
     log: IO[bytes] = field(repr=False)
+    started_s: float = 0.0  # time.monotonic() when it was started, for "starting for 3 s"
 
     @property
     def pid(self) -> int:
@@ -96,7 +97,14 @@ class ProcessGroup:
             start_new_session=True,
             preexec_fn=_die_with_parent(os.getpid()) if self.die_with_parent else None,
         )
-        child = Child(name=name, argv=list(argv), log_path=log_path, popen=popen, log=log)
+        child = Child(
+            name=name,
+            argv=list(argv),
+            log_path=log_path,
+            popen=popen,
+            log=log,
+            started_s=time.monotonic(),
+        )
         self.children[name] = child
         return child
 

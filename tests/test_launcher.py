@@ -21,12 +21,13 @@ def _gone(pid: int) -> bool:
 
 def test_close_stops_a_child_that_ignores_sigterm(tmp_path):
     stubborn = (
-        "import signal, time\nsignal.signal(signal.SIGTERM, signal.SIG_IGN)\ntime.sleep(60)\n"
+        "import signal, time\nsignal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+        "print('ignoring SIGTERM', flush=True)\ntime.sleep(60)\n"
     )
     with ProcessGroup(tmp_path) as group:
         child = group.start("stubborn", [sys.executable, "-c", stubborn])
-        assert wait_for(child.alive, 2.0)
-        time.sleep(0.2)  # let it install its handler
+        # its handler is installed once it says so (a fixed sleep lost the race on a busy box)
+        assert wait_for(lambda: "ignoring SIGTERM" in child.tail(), 30.0), child.tail()
     started = time.monotonic()
     assert not child.alive()
     assert _gone(child.pid)

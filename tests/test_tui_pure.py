@@ -11,7 +11,14 @@ from omnilab.robot import Robot
 from tui import mapview, panels
 from tui.mapview import BRAILLE_BASE, BrailleCanvas, Scene, View
 from tui.screens import parse_pose, task_files, task_summary
-from tui.state import STALE_AFTER_S, TRAIL_MIN_STEP_M, ConsoleState, format_event
+from tui.state import (
+    STALE_AFTER_S,
+    TRAIL_MIN_STEP_M,
+    ConsoleState,
+    ProcessInfo,
+    format_event,
+    host_state,
+)
 
 # -- braille canvas ---------------------------------------------------------------------------
 
@@ -244,3 +251,43 @@ def test_a_task_file_is_summarised_by_its_first_comment(tmp_path: Path) -> None:
     assert task_summary(bare) == ""
     assert task_summary(long, width=10) == "x" * 9 + "…"
     assert task_summary(tmp_path / "missing.task") == ""
+
+
+# -- host states (omnilab up's hosts panel) ------------------------------------------------------
+
+
+def proc(**kw: object) -> ProcessInfo:
+    base: dict[str, object] = {"running": True, "pid": 7, "started_s": 100.0, "timeout_s": 20.0}
+    base.update(kw)
+    return ProcessInfo("ipc2", **base)  # type: ignore[arg-type]
+
+
+def test_a_host_is_starting_until_its_token_then_up_then_late_past_the_timeout() -> None:
+    assert host_state(proc(), None, 103.0) == ("starting", "3 s")
+    assert host_state(proc(up_after_s=1.5), True, 103.0) == ("up", "pid 7, came up in 1.5 s")
+    # 20 s timeout, started at t = 100 s: at 121 s it is one second over
+    kind, detail = host_state(proc(), False, 121.0)
+    assert kind == "late" and "over the 20 s timeout" in detail
+
+
+def test_an_exit_before_coming_up_is_failed_after_it_down_both_with_the_last_log_line() -> None:
+    tail = "Traceback (most recent call last):\nValueError: bad robot\n\n"
+    dead = proc(running=False, exit_code=2, log_tail=tail)
+    assert host_state(dead, None, 104.0) == (
+        "failed",
+        "exit code 2 after 4 s: ValueError: bad robot",
+    )
+    dead.came_up = True
+    assert host_state(dead, False, 104.0) == ("down", "exit code 2: ValueError: bad robot")
+
+
+def test_a_host_that_came_up_and_lost_its_token_while_running_is_lost() -> None:
+    assert host_state(proc(came_up=True), False, 110.0)[0] == "lost"
+
+
+def test_without_omnilab_up_only_the_tokens_are_known() -> None:
+    assert host_state(None, None, 0.0)[0] == "not seen"
+    assert host_state(None, True, 0.0)[0] == "up"
+    assert host_state(None, False, 0.0)[0] == "lost"
+    lines = panels.hosts_panel(ConsoleState(), 0.0).plain.splitlines()
+    assert [line.split()[0] for line in lines] == ["world", "IPC-2", "IPC-1"]

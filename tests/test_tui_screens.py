@@ -8,6 +8,7 @@ the new one and accept it with `pytest tests/test_tui_screens.py --snapshot-upda
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import queue
 import time
 from collections.abc import Iterator
@@ -16,11 +17,14 @@ from typing import Any
 
 import pytest
 
+from omnilab.commands.up import start_failures
 from omnilab.robot import Robot
+from tui import panels
 from tui.app import JOG_RESEND_S, OBSTACLE_AHEAD_M, OmnilabConsole
 from tui.bridge import NullBackend
-from tui.demo import DEMO_NOW_S, demo_state
-from tui.screens import FaultScreen, HelpScreen, TaskPicker
+from tui.demo import DEMO_NOW_S, DEMO_WALL_S, demo_state
+from tui.screens import FaultScreen, HelpScreen, ProcessScreen, TaskPicker
+from tui.state import ConsoleState, ProcessInfo
 
 SIZE = (160, 48)
 
@@ -75,6 +79,55 @@ def demo_app(robot: Robot, backend: NullBackend | None = None, clock: Any = None
     )
 
 
+class FakeSupervisor:
+    """`omnilab up`'s children as fixed ProcessInfo records the test edits (no processes)."""
+
+    run_dir = Path("/tmp")
+
+    def __init__(self, procs: dict[str, ProcessInfo]):
+        self.procs = procs
+        self.restarted: list[str] = []
+
+    def poll(self) -> dict[str, ProcessInfo]:
+        return {n: dataclasses.replace(p) for n, p in self.procs.items()}
+
+    def restart(self, name: str) -> None:
+        self.restarted.append(name)
+
+    def stop_all(self) -> None:
+        return None
+
+
+TRACEBACK = (
+    "Traceback (most recent call last):\n"
+    '  File "ipc2_sonar/host.py", line 225, in run_ipc2\n'
+    "NameError: name 'REALTIME_PRIORITY' is not defined"
+)
+
+
+def starting_app(robot: Robot, ipc2_failed: bool = False) -> tuple[OmnilabConsole, FakeSupervisor]:
+    """`omnilab up` 2.5 s after it started the three children: the world's liveliness token
+    seen, IPC-2 and IPC-1 still starting (or IPC-2 exited with a traceback), nothing else yet."""
+    state = ConsoleState(wall_clock=lambda: DEMO_WALL_S)  # fixed event-log stamps
+    state.on_alive("world", True)
+    t0 = DEMO_NOW_S - 2.5
+    procs = {
+        name: ProcessInfo(
+            name, running=True, pid=pid, started_s=t0, timeout_s=20.0, log_path=f"/run/{name}.log"
+        )
+        for name, pid in (("world", 101), ("ipc2", 102), ("ipc1", 103))
+    }
+    if ipc2_failed:
+        procs["ipc2"] = dataclasses.replace(
+            procs["ipc2"], running=False, exit_code=1, log_tail=TRACEBACK
+        )
+    sup = FakeSupervisor(procs)
+    app = OmnilabConsole(
+        robot, NullBackend(), supervisor=sup, state=state, clock=lambda: DEMO_NOW_S
+    )
+    return app, sup
+
+
 # -- snapshots ----------------------------------------------------------------------------------
 
 
@@ -114,6 +167,20 @@ def test_no_data_screen_snapshot(snap_compare: Any, robot: Robot) -> None:
     """Nothing has arrived yet: every panel says so instead of showing numbers."""
     app = OmnilabConsole(robot, NullBackend(), clock=lambda: DEMO_NOW_S)
     assert snap_compare(app, terminal_size=SIZE)
+
+
+def test_starting_screen_snapshot(snap_compare: Any, robot: Robot) -> None:
+    """Right after `omnilab up`: the console is on screen, the hosts panel says who is up and
+    who is still starting, every other panel says it has no data yet."""
+    app, _ = starting_app(robot)
+    assert snap_compare(app, terminal_size=SIZE)
+
+
+def test_failed_host_snapshot(snap_compare: Any, robot: Robot) -> None:
+    """IPC-2 exited while starting: the process screen opens by itself; behind it (escape) the
+    hosts panel shows it failed with the last line of its log, and the event log says so."""
+    app, _ = starting_app(robot, ipc2_failed=True)
+    assert snap_compare(app, press=["escape"], terminal_size=SIZE)
 
 
 # -- keys -> requests ---------------------------------------------------------------------------
@@ -247,5 +314,61 @@ def test_help_lists_every_key_and_closes(robot: Robot) -> None:
             assert not isinstance(app.screen, HelpScreen)
             await pilot.press("q")
         assert app.return_value == 0
+
+    asyncio.run(run())
+
+
+def hosts_text(app: OmnilabConsole) -> str:
+    return panels.hosts_panel(app.state, app.now(), 200).plain
+
+
+def test_hosts_panel_follows_a_host_from_starting_to_up(robot: Robot) -> None:
+    async def run() -> None:
+        app, _ = starting_app(robot)
+        async with app.run_test(size=SIZE) as pilot:
+            await settle(pilot, lambda: "world" in app.state.processes)
+            lines = hosts_text(app).splitlines()
+            # the world's token was seen at the first poll, 2.5 s after its start
+            assert lines[0].split() == [
+                "world",
+                "up",
+                "pid",
+                "101,",
+                "came",
+                "up",
+                "in",
+                "2.5",
+                "s",
+            ]
+            assert lines[1].split()[:2] == ["IPC-2", "starting"]
+            assert lines[2].split()[:2] == ["IPC-1", "starting"]
+            app.backend.inbox.put(("alive", ("ipc1", True)))  # what the bridge queues
+            await settle(pilot, lambda: app.state.processes["ipc1"].came_up)
+            assert hosts_text(app).splitlines()[2].split()[:3] == ["IPC-1", "up", "pid"]
+            assert not app.state.processes["ipc2"].came_up
+
+    asyncio.run(run())
+
+
+def test_a_host_that_dies_while_starting_is_shown_failed_and_fails_omnilab_up(
+    robot: Robot,
+) -> None:
+    async def run() -> None:
+        app, sup = starting_app(robot)
+        async with app.run_test(size=SIZE) as pilot:
+            await settle(pilot, lambda: "ipc2" in app.state.processes)
+            sup.procs["ipc2"] = dataclasses.replace(
+                sup.procs["ipc2"], running=False, exit_code=1, log_tail=TRACEBACK
+            )
+            await settle(pilot, lambda: isinstance(app.screen, ProcessScreen))
+            ipc2 = hosts_text(app).splitlines()[1]
+            assert ipc2.split()[:2] == ["IPC-2", "failed"]
+            assert ipc2.endswith("NameError: name 'REALTIME_PRIORITY' is not defined"), ipc2
+            assert "ipc2 FAILED while starting (exit code 1" in app.state.events[-1]
+            # after the console: the error names the child and ends with its log
+            error = start_failures(sup.poll(), app.state.processes, DEMO_NOW_S)
+            assert error.startswith("ipc2 exited with code 1 while starting; end of /run/ipc2.log")
+            assert error.endswith(TRACEBACK)
+            assert "world" not in error and "ipc1" not in error  # up, and still starting
 
     asyncio.run(run())

@@ -42,7 +42,7 @@ from tui.screens import (
     TaskPicker,
     task_files,
 )
-from tui.state import ConsoleState, ProcessInfo, TeachPoint
+from tui.state import ConsoleState, ProcessInfo, TeachPoint, host_state
 
 JOG_RESEND_S = 0.1  # a held key repeats ~30/s; one command per 0.1 s keeps the deadman fed
 REFRESH_S = 0.1  # queue drain and redraw
@@ -224,7 +224,8 @@ class OmnilabConsole(App[int]):
     CSS = """
     Screen { layout: vertical; }
     #top { height: 1fr; }
-    #map-box { border: round $secondary; width: 1fr; }
+    #left { width: 1fr; }
+    #map-box { border: round $secondary; height: 1fr; }
     #side { width: 62; }
     #events { height: 8; border: round $primary; padding: 0 1; }
     ModalScreen { align: center middle; }
@@ -300,9 +301,11 @@ class OmnilabConsole(App[int]):
     def compose(self) -> ComposeResult:
         s, now = self.state, self.now
         with Horizontal(id="top"):
-            with Vertical(id="map-box") as box:
-                box.border_title = "map"
-                yield MapWidget(self, id="map")
+            with Vertical(id="left"):
+                with Vertical(id="map-box") as box:
+                    box.border_title = "map"
+                    yield MapWidget(self, id="map")
+                yield Panel("hosts", self._hosts_text, id="hosts")
             with Vertical(id="side"):
                 yield Panel("status", lambda: panels.status_panel(s, now()), id="status")
                 yield Panel("wheels", lambda: panels.wheels_panel(s, now()), id="wheels")
@@ -315,9 +318,15 @@ class OmnilabConsole(App[int]):
         yield Panel("events", lambda: panels.events_panel(s, 6), id="events")
         yield Footer()
 
+    def _hosts_text(self) -> Text:
+        panel = getattr(self, "_hosts", None)
+        width = panel.content_size.width if panel is not None else 0
+        return panels.hosts_panel(self.state, self.now(), width or 90)
+
     def on_mount(self) -> None:
         # kept: `self.query` looks at the active screen, which may be a modal over this one
         self._map = self.query_one(MapWidget)
+        self._hosts = self.query_one("#hosts", Panel)
         self._panels = list(self.query(Panel))
         self.run_worker(self._start_backend, thread=True, exclusive=False, group="backend")
         self.set_interval(REFRESH_S, self.tick)
@@ -370,14 +379,26 @@ class OmnilabConsole(App[int]):
         self._map.redraw()
 
     def _poll_processes(self) -> None:
+        """The launcher's view of each child plus the liveliness the bridge saw: whether this
+        instance came up, and a line in the log when it exits (failed while starting, or down)."""
         if self.supervisor is None:
             return
         procs = self.supervisor.poll()
+        now = self.now()
         for name, info in procs.items():
-            info.alive = self.state.alive.get(name, False)
             was = self.state.processes.get(name)
-            if was is not None and was.running and not info.running:
-                self.state.log(f"{name} DOWN (exit code {info.exit_code})")
+            same = was is not None and (was.pid, was.restarts) == (info.pid, info.restarts)
+            if was is not None and same:
+                info.came_up, info.up_after_s = was.came_up, was.up_after_s
+            info.alive = self.state.alive.get(name, False)
+            if info.running and info.alive and not info.came_up:
+                info.came_up = True
+                if info.started_s is not None:
+                    info.up_after_s = max(0.0, now - info.started_s)
+            if not info.running and (was is None or was.running or not same):
+                _, detail = host_state(info, info.alive, now)
+                what = "DOWN" if info.came_up else "FAILED while starting"
+                self.state.log(f"{name} {what} ({detail})")
             self.state.processes[name] = info
         dead = {n for n, p in procs.items() if not p.running}
         new_dead = dead - self._shown_dead

@@ -13,7 +13,7 @@ from rich.text import Text
 
 from omnilab.robot import Robot
 from tui import mapview
-from tui.state import ConsoleState, fmt_num
+from tui.state import HOST_NAMES, ConsoleState, fmt_num, host_state
 
 MODE_STYLE = {
     "idle": "bold white",
@@ -179,6 +179,36 @@ def link_panel(state: ConsoleState, now_s: float) -> Text:
     return t
 
 
+HOST_STYLE = {
+    "up": "bold black on green",
+    "starting": "bold black on yellow",
+    "late": "bold white on red",
+    "lost": "bold white on red",
+    "failed": "bold white on red",
+    "down": "bold white on red",
+    "not seen": "bold black on yellow",
+}
+HOST_LABEL = {"world": "world", "ipc2": "IPC-2", "ipc1": "IPC-1"}
+
+
+def hosts_panel(state: ConsoleState, now_s: float, width: int = 90) -> Text:
+    """One line per host: its state (starting, up, failed...) and why, e.g. the last log line
+    of one that exited; from `omnilab up`'s children, or only liveliness under `omnilab tui`."""
+    t = Text()
+    names = list(state.processes) or list(HOST_NAMES)
+    for i, name in enumerate(names):
+        kind, detail = host_state(state.processes.get(name), state.alive.get(name), now_s)
+        t.append(f"{HOST_LABEL.get(name, name):6}", style="bold")
+        t.append(f" {kind:8} ", style=HOST_STYLE.get(kind, "bold"))
+        room = max(0, width - 17)
+        if len(detail) > room:
+            detail = detail[: max(0, room - 1)] + "…"
+        t.append(f" {detail}", style="red" if kind in ("failed", "down", "late", "lost") else "")
+        if i < len(names) - 1:
+            t.append("\n")
+    return t
+
+
 INJECTED = (  # the fault injector's counters on IPC-2's transmitter, as the panel names them
     ("chunks_dropped", "chunks dropped"),
     ("bytes_dropped", "bytes dropped"),
@@ -245,7 +275,8 @@ def sonar_panel(state: ConsoleState, now_s: float, robot: Robot, width: int = 30
 def events_panel(state: ConsoleState, lines: int) -> Text:
     t = Text()
     for line in list(state.events)[-lines:]:
-        style = "bold red" if ("estop" in line or "LOST" in line or "DOWN" in line) else ""
+        alarm = ("estop", "LOST", "DOWN", "FAILED")
+        style = "bold red" if any(word in line for word in alarm) else ""
         t.append(line + "\n", style=style)
     return t
 

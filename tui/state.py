@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -59,6 +60,52 @@ class ProcessInfo:
     log_tail: str = ""
     log_path: str = ""
     restarts: int = 0
+    pid: int = 0
+    started_s: float | None = None  # monotonic [s] when this instance was started
+    timeout_s: float | None = None  # `omnilab up --timeout`: how long coming up may take
+    came_up: bool = False  # this instance's liveliness was seen while it ran
+    up_after_s: float | None = None  # [s] from its start to its liveliness first seen
+
+    def last_line(self) -> str:
+        """The last non-empty line of the log tail (a traceback's is the exception)."""
+        for line in reversed(self.log_tail.splitlines()):
+            if line.strip():
+                return line.strip()
+        return ""
+
+
+HOST_NAMES = ("world", "ipc2", "ipc1")  # the order `omnilab up` starts them in
+
+
+def host_state(proc: ProcessInfo | None, alive: bool | None, now_s: float) -> tuple[str, str]:
+    """One host's state and what to say about it, from the launcher's view of the process (None
+    under `omnilab tui`) and its liveliness token (None: never seen).
+
+    States: 'up'; 'starting' (running, token not seen yet, within the timeout); 'late' (the
+    same past the timeout); 'lost' (came up, token gone while the process runs: hung, or its
+    network); 'failed' (exited before it ever came up); 'down' (exited after it came up);
+    'not seen' and 'lost' also for `omnilab tui`, which knows only the tokens.
+    """
+    if proc is None:
+        if alive:
+            return "up", "liveliness token seen"
+        return ("not seen", "no liveliness token yet") if alive is None else ("lost", "token gone")
+    elapsed = None if proc.started_s is None else max(0.0, now_s - proc.started_s)
+    if not proc.running:
+        after = "" if elapsed is None or proc.came_up else f" after {elapsed:.0f} s"
+        detail = f"exit code {proc.exit_code}{after}"
+        if proc.last_line():
+            detail += f": {proc.last_line()}"
+        return ("down" if proc.came_up else "failed"), detail
+    if alive:
+        came = "" if proc.up_after_s is None else f", came up in {proc.up_after_s:.1f} s"
+        return "up", f"pid {proc.pid}{came}"
+    if proc.came_up:
+        return "lost", f"pid {proc.pid} runs, its liveliness token is gone"
+    waited = "" if elapsed is None else f"{elapsed:.0f} s"
+    if proc.timeout_s is not None and elapsed is not None and elapsed > proc.timeout_s:
+        return "late", f"{waited}, over the {proc.timeout_s:g} s timeout (see its log: U)"
+    return "starting", waited
 
 
 @dataclass
@@ -92,6 +139,7 @@ class ConsoleState:
     mission_file: str = ""
     recording: str = ""  # path of the recording the console started, "" when none
     obstacle_id: str = ""  # the obstacle G placed, "" when none
+    wall_clock: Callable[[], float] = field(default=time.time, repr=False)  # event-log stamps
 
     # -- updates from the buses -----------------------------------------------------------------
     def on_ipc1_status(self, data: dict[str, Any], now_s: float) -> None:
@@ -125,7 +173,9 @@ class ConsoleState:
         self.log(format_event(data))
 
     def log(self, text: str, wall_s: float | None = None) -> None:
-        stamp = time.strftime("%H:%M:%S", time.localtime(time.time() if wall_s is None else wall_s))
+        stamp = time.strftime(
+            "%H:%M:%S", time.localtime(self.wall_clock() if wall_s is None else wall_s)
+        )
         self.events.append(f"{stamp} {text}")
 
     def clear_trails(self) -> None:

@@ -2,14 +2,16 @@
 
 Starts the world, IPC-2 and IPC-1 together as separate processes (each logging to
 RUN_DIR/<name>.log, RUN_DIR = runs/<date-time>/ unless --run-dir; `--set` options go to every
-child, so `--set network.world=...` moves the whole platform), waits until each one's liveliness
-token is seen on Zenoh (so the console never opens on a half-started system), then opens the
-console. Quitting
-the console (q, ctrl+c, a closed terminal, SIGTERM) stops every child; a child that dies while the
-console is open is shown there with its last log lines and can be restarted from it.
-A child that dies or does not come up while starting stops everything, and the error names it
-with the end of its log. `--no-console` keeps the processes running until SIGINT/SIGTERM
-(for scripts, or a console on another machine).
+child, so `--set network.world=...` moves the whole platform) and opens the console at once: its
+hosts panel says what each child is doing (starting, up, failed with the last line of its log),
+from the launcher's view of the process and the liveliness token the console sees, so a user
+watches the platform come up instead of a blank terminal. Quitting the console (q, ctrl+c, a
+closed terminal, SIGTERM) stops every child; a child that dies is shown with its last log lines
+and can be restarted from the console. A child that failed while starting (exited, or is not up
+after --timeout) and was not brought up since makes `omnilab up` exit 1 after the console
+closes, with an error that names it and ends with its log. `--no-console` waits for every
+child's liveliness (the same errors, at once) and keeps them running until SIGINT/SIGTERM (for
+scripts, or a console on another machine).
 """
 
 from __future__ import annotations
@@ -45,7 +47,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--run-dir", metavar="DIR", default=None, help="log folder (default: runs/<date-time>/)"
     )
     parser.add_argument(
-        "--timeout", metavar="S", type=float, default=20.0, help="wait this long for each process"
+        "--timeout",
+        metavar="S",
+        type=float,
+        default=20.0,
+        help="each process may take this long to come up (then it counts as failed)",
     )
     parser.add_argument(
         "--no-console", action="store_true", help="start the processes only; stop on ctrl+c"
@@ -74,7 +80,10 @@ class Supervisor:
         self.run_dir = run_dir
         self.group = ProcessGroup(run_dir)
         self.restarts: dict[str, int] = dict.fromkeys(ORDER, 0)
+        self.timeout_s: float = getattr(args, "timeout", 20.0)
         self._lock = threading.Lock()
+        self._last: dict[str, Any] = {}
+        self._tails: dict[tuple[str, int], str] = {}  # log tail of an exited instance, read once
 
     def start(self, name: str) -> None:
         with self._lock:
@@ -87,21 +96,37 @@ class Supervisor:
         self.start(name)
 
     def poll(self) -> dict[str, Any]:
+        """Each child as the console shows it. Never waits: while a restart holds the lock (its
+        stop may take 3 s) the console gets the previous answer, so its screen never freezes."""
         from tui.state import ProcessInfo
 
-        out: dict[str, Any] = {}
-        with self._lock:
+        if not self._lock.acquire(blocking=False):
+            return dict(self._last)
+        try:
+            out: dict[str, Any] = {}
             for name, child in self.group.children.items():
                 running = child.alive()
+                tail = ""
+                if not running:
+                    key = (name, child.pid)
+                    if key not in self._tails:
+                        self._tails[key] = child.tail(12)
+                    tail = self._tails[key]
                 out[name] = ProcessInfo(
                     name=name,
                     running=running,
                     exit_code=None if running else child.popen.returncode,
-                    log_tail="" if running else child.tail(12),
+                    log_tail=tail,
                     log_path=str(child.log_path),
                     restarts=self.restarts.get(name, 0),
+                    pid=child.pid,
+                    started_s=child.started_s,
+                    timeout_s=self.timeout_s,
                 )
-        return out
+            self._last = out
+            return dict(out)
+        finally:
+            self._lock.release()
 
     def stop_all(self) -> None:
         with self._lock:
@@ -134,6 +159,32 @@ def wait_alive(sup: Supervisor, robot: Any, names: tuple[str, ...], timeout_s: f
                         f"end of {child.log_path}:\n{child.tail(15)}"
                     )
                 time.sleep(0.1)
+
+
+def start_failures(procs: dict[str, Any], seen: dict[str, Any], now_s: float) -> str:
+    """The error for children that failed while starting, '' when none did.
+
+    `procs`: the launcher's view now (Supervisor.poll); `seen`: the console's view (its
+    state.processes, which knows whether each instance came up). A child failed while starting
+    when this instance exited before it came up, or is still not up past its timeout; one that
+    came up and died later was shown in the console and is not an error of `omnilab up`.
+    """
+    from tui.state import host_state
+
+    out = []
+    for name, proc in procs.items():
+        was = seen.get(name)
+        if was is not None and (was.pid, was.restarts) == (proc.pid, proc.restarts):
+            proc.came_up = was.came_up
+        kind, _ = host_state(proc, proc.came_up, now_s)
+        if proc.came_up or kind not in ("failed", "late"):
+            continue
+        if kind == "failed":
+            head = f"{name} exited with code {proc.exit_code} while starting"
+        else:
+            head = f"{name} did not come up within {proc.timeout_s:g} s"
+        out.append(f"{head}; end of {proc.log_path}:\n{proc.log_tail or '(empty log)'}")
+    return "\n".join(out)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -176,8 +227,8 @@ def run(args: argparse.Namespace) -> int:
         # wait is the slowest child's, not the sum. IPC-2 waits for the world by itself.
         for name in ORDER:
             sup.start(name)
-        wait_alive(sup, robot, ORDER, args.timeout)
         if args.no_console:
+            wait_alive(sup, robot, ORDER, args.timeout)
             print("omnilab up: all processes up; ctrl+c stops them")
             signal.signal(signal.SIGINT, lambda *_: stop.set())
             while not stop.wait(0.5):
@@ -201,6 +252,14 @@ def run(args: argparse.Namespace) -> int:
         finally:
             left.set()
             backend.close()
+        if not stop.is_set():  # quit by the user, not a signal that stopped the children first
+            procs = sup.poll()
+            for name, info in procs.items():  # the tail of one that is still running, too
+                if not info.log_tail:
+                    info.log_tail = sup.group.children[name].tail(12)
+            error = start_failures(procs, app.state.processes, time.monotonic())
+            if error:
+                raise RunFailed(error)
         return 0
     finally:
         sup.stop_all()
