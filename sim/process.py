@@ -2,8 +2,9 @@
 
 Threads: the physics runs in the scheduler (main) thread; Zenoh callbacks run on Zenoh's threads.
 The drive/cmd callback only stores the latest payload (one reference store, no work); the
-physics task decodes it at the next tick. Queryables (sonar/ping, sim/world, sim/edit) take the
-plant's lock briefly, so a ping always sees one consistent world, never one half-stepped.
+physics task decodes it at the next tick. A sonar/ping query is only queued by its callback and
+answered by the scheduler thread at the next tick, between two physics steps; sim/world and
+sim/edit take the plant's lock briefly, so nobody sees a world half-stepped.
 The watchdog counts in world time: a command not renewed within amplifier.watchdog_s zeroes the
 amplifiers, like the hardware watchdog of a PWM amplifier.
 
@@ -21,6 +22,7 @@ import math
 import signal
 import sys
 import threading
+from collections import deque
 from dataclasses import dataclass
 from types import FrameType
 from typing import Any, Protocol
@@ -352,13 +354,28 @@ def run_world(
     session = open_session(robot.network, "world")
     declared: list[Any] = []
     try:
+        # Pings are answered by the physics thread at its next tick: casting a cone of rays
+        # takes a few hundred microseconds, which in a Zenoh thread would hold the plant's lock
+        # against the real-time tick (and leave it waiting on a thread of normal priority).
+        pings: deque[zenoh.Query] = deque()
 
         def on_ping(query: zenoh.Query) -> None:
-            ok, reply = core.handle_ping(query.payload.to_bytes() if query.payload else b"")
-            if ok:
-                query.reply(keys.sonar_ping, reply)
-            else:
-                query.reply_err(reply)
+            pings.append(query)  # the only work: queue it
+            ping_flag.set()
+
+        def serve_pings(_tick: Tick) -> None:
+            while pings:
+                query = pings.popleft()
+                try:
+                    ok, reply = core.handle_ping(query.payload.to_bytes() if query.payload else b"")
+                    if ok:
+                        query.reply(keys.sonar_ping, reply)
+                    else:
+                        query.reply_err(reply)
+                except zenoh.ZError:
+                    core.counters.bad_pings += 1  # the querier is gone: nothing to answer
+                finally:
+                    query.drop()
 
         def on_world(query: zenoh.Query) -> None:
             query.reply(keys.sim_world, core.world_payload())
@@ -413,6 +430,7 @@ def run_world(
             )
 
         sched.add_periodic("physics", robot.rates.physics_period_s, physics, priority=0)
+        ping_flag = sched.add_event("sonar-pings", serve_pings, priority=1)
         sched.add_periodic("truth", robot.rates.truth_period_s, truth, priority=1)
         sched.add_periodic("sim-status", 1.0, sim_status, priority=8, offset_ticks=2)
         sched.add_periodic("status", 10.0, status, priority=9, offset_ticks=1)

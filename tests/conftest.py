@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -14,8 +13,10 @@ from omnilab.robot import Robot, load_robot
 REPO = Path(__file__).resolve().parent.parent
 EXAMPLES = REPO / "examples"
 
-# Child processes in tests never ask for SCHED_FIFO: a busy test machine stays responsive.
-os.environ.setdefault("OMNILAB_NO_REALTIME", "1")
+# Child processes in tests run as a user's do: each host's tick thread, and only it, takes
+# SCHED_FIFO where the system allows (root here and in CI). The ticks sleep between deadlines
+# (a few percent of a core each), so a busy test machine stays responsive, and the 1 ms loops
+# keep their deadlines beside the other tests. OMNILAB_NO_REALTIME=1 turns it off.
 
 
 @pytest.fixture
