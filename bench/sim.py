@@ -63,7 +63,8 @@ def _process(duration_s: float) -> dict[str, Any]:
     from omnilab.robot import load_robot
     from omnilab.runtime import Scheduler, Tick, WallClock
 
-    overrides = loopback_overrides()
+    # This script plays IPC-1 over Zenoh's drive/cmd and drive/state (bench.drive measures shm).
+    overrides = [*loopback_overrides(), "network.drive_bus=zenoh"]
     robot = load_robot(None, overrides)
     keys = Keys.of(robot.network)
     arrivals: list[float] = []
