@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -45,3 +47,21 @@ def processes(tmp_path: Path) -> Iterator[ProcessGroup]:
         yield group
     finally:
         group.close(timeout_s=3.0)
+
+
+@pytest.fixture
+def cpu_hog() -> Iterator[subprocess.Popen[bytes]]:
+    """One CPU-bound process beside the test (what a user's own computation looks like to the
+    platform), killed when the test ends, pass or fail; it also dies by itself after 10 min."""
+    hog = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import time\nend = time.time() + 600\nwhile time.time() < end: pass",
+        ]
+    )
+    try:
+        yield hog
+    finally:
+        hog.kill()
+        hog.wait(timeout=5.0)
