@@ -21,7 +21,7 @@ from link.bus import (
     encode_drive_state,
 )
 from link.shm_bus import ShmDriveOwner, ShmDriveUser, segment_name, segment_path
-from omnilab.robot import Network
+from omnilab.robot import Network, Robot
 
 
 @pytest.fixture
@@ -272,3 +272,29 @@ def test_a_reader_racing_a_fast_writer_never_sees_a_torn_sample(seg_path: Path) 
             child.join(5.0)
     assert child.exitcode == 0
     assert not os.path.exists(seg_path)
+
+
+def test_the_world_and_ipc1_ends_carry_worldcore_payloads(net_robot: Robot) -> None:
+    """sim.process.ShmWorldDriveBus and ipc1_control.host.ShmDriveBus on one segment."""
+    from ipc1_control.host import ShmDriveBus
+    from sim.process import ShmWorldDriveBus, WorldCore
+    from sim.worldfile import World
+
+    world = ShmWorldDriveBus(net_robot)  # a free world port: a segment name of its own
+    ipc1 = ShmDriveBus(net_robot)
+    core = WorldCore(net_robot, World(name="test"))
+    try:
+        assert world.path == segment_path(net_robot.network) and ipc1.connected
+        ipc1.send_duties([0.5, 0.0, -0.5], 0.001)
+        raw = world.latest_command()
+        assert raw is not None and world.latest_command() is None  # taken once
+        core.latest_cmd = raw
+        world.publish_state(core.tick())
+        state = ipc1.latest_state()
+        # The command applied in this step is IPC-1's first (seq 1), and the amplifiers are on.
+        assert state is not None and state.cmd_seq == 1 and not state.watchdog
+        assert state.seq == 1 and state.t == pytest.approx(net_robot.rates.physics_period_s)
+    finally:
+        ipc1.close()
+        world.close()
+    assert not world.path.exists()
