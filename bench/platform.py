@@ -58,6 +58,7 @@ P99_BUSY_LIMIT_US = 500.0  # beside one CPU-bound process
 JOG_FLIP_S = 2.0  # forward, then back, for this long each: 0.4 m at 0.2 m/s, the room is 8 m
 JOG_RESEND_S = 0.1  # well inside limits.jog_deadman_s (0.6 s); the console resends at 0.1 s
 SETTLE_S = 1.5  # after a phase's driver starts, before its window
+READY_TIMEOUT_S = 60.0  # every host reporting after `up` said so; 40 s seen on a loaded box
 REPORT_WAIT_S = 5.0  # for each end's snapshot: sim/status comes at 1 Hz, late on a busy box
 OVERFLOW_EDGE_US = 1e8  # a last edge this large stands for infinity
 
@@ -417,6 +418,7 @@ class _Platform:
     pids: dict[str, int] = field(default_factory=dict)
     kids: list[int] = field(default_factory=list)
     startup_s: float = math.nan
+    started_at: float = math.nan
 
     def start(self, timeout_s: float = 90.0) -> None:
         from ipc1_control.client import Ipc1Client
@@ -446,6 +448,7 @@ class _Platform:
                 "omnilab up: all processes up", lambda s: "all processes up" in s, timeout_s
             )
         self.startup_s = time.monotonic() - t0
+        self.started_at = time.monotonic()
         up = self.tmux.pid
         if not up:
             raise RuntimeError(f"omnilab up is not running:\n{self.tmux.history()[-3000:]}")
@@ -464,6 +467,20 @@ class _Platform:
         keys = Keys.of(self.robot.network)
         self.monitor = _Monitor(self.session, keys)
         self.client = Ipc1Client(self.session, keys)
+
+    def wait_ready(self, timeout_s: float) -> float | None:
+        """Seconds from start until every host reports and IPC-1 sees; None if not in time."""
+        from ipc1_control.client import sonar_fresh
+        from omnilab.launcher import wait_for
+
+        mon = self.monitor
+        assert mon is not None
+        ok = wait_for(
+            lambda: all(mon.report(h) for h in HOSTS) and sonar_fresh(mon.report("ipc1")),
+            timeout_s,
+            0.05,
+        )
+        return self.startup_s + (time.monotonic() - self.started_at) if ok else None
 
     @property
     def terminal_pid(self) -> int:
@@ -667,6 +684,9 @@ def measure_variant(
         platform.start()
         result["startup_s"] = platform.startup_s
         result["pids"] = dict(platform.pids)
+        # Every host reporting and IPC-1 seeing (serial line up, every sonar fresh) before the
+        # first window: IPC-2 reports only once it has reached the world, seconds after "up".
+        result["ready_s"] = platform.wait_ready(READY_TIMEOUT_S)
         time.sleep(2.0)  # imports and first connections are over
         result["realtime"] = platform.realtime()  # once the tick threads have asked for it
         for busy in busy_levels:
@@ -763,6 +783,9 @@ def _figures(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
             continue
         what = "the console shows the robot" if vname == "console" else "every host is up"
         f[f"{vname}: start-up until {what}"] = figure(v.get("startup_s"), "s", 5.0, "5 s")
+        f[f"{vname}: start-up until IPC-1 sees"] = figure(
+            v.get("ready_s"), "s", None, "every host reporting, serial line up, sonars fresh"
+        )
         for tag, ph in v.get("phases", {}).items():
             busy = ph["busy_processes"]
             load = ph["load_average"]["end"][0]

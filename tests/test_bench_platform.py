@@ -210,10 +210,10 @@ def test_quick_hosts_only_run_returns_figures_for_the_three_hosts() -> None:
     assert "error" not in v, v
     ph = v["phases"]["idle busy0"]
     for host in ("world", "ipc2", "ipc1"):
-        # each runs a 1 ms tick loop the whole window: some CPU and some ticks
+        # each runs its tick loop (IPC-2 a sparse one) the whole window: some CPU
         assert ph["cpu"][host]["cores"] > 0, ph["cpu"]
         assert ph["cpu"][host]["thread_count"] >= 1
-    for host in ("ipc2", "ipc1"):
+    for host in ("world", "ipc2", "ipc1"):  # each reports its scheduler; all ran ticks
         assert ph["ticks"][host]["ticks"] > 0, ph["ticks"]
     assert ph["ticks"]["ipc1"]["servo_runs"] > 0
     assert ph["safety"]["estop_events"] == 0
