@@ -174,6 +174,7 @@ def cpu_window(
         "zenoh_threads_cores": zenoh * scale,
         "threads": {k: v * scale for k, v in sorted(by_name.items(), key=lambda kv: -kv[1])},
         "thread_count": len(after),
+        "gone": bool(before) and not after,  # the process ended inside the window
         "threads_ended": len(before.keys() - after.keys()),
     }
 

@@ -148,6 +148,8 @@ def test_cpu_window_sums_all_threads_and_names_them() -> None:
     assert c["zenoh_threads_cores"] == pytest.approx(0.2)  # rx-0 is one of Zenoh's threads
     assert c["threads"] == pytest.approx({"main:python": 0.5, "rx-0": 0.2, "new": 0.05})
     assert c["threads_ended"] == 1
+    assert c["gone"] is False
+    assert cpu_window(before, {}, 1.0, 100, main_tid=1)["gone"] is True  # it exited
     # Two threads of one name add up: over 2 s, 30 + 10 ticks = 0.2 core.
     d = cpu_window({5: ("rx", 0), 6: ("rx", 0)}, {5: ("rx", 30), 6: ("rx", 10)}, 2.0, 100, 1)
     assert d["threads"] == pytest.approx({"rx": 0.2})
