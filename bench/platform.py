@@ -929,6 +929,13 @@ def _source() -> dict[str, Any]:
     return {"head": git("rev-parse", "--short", "HEAD").strip(), "modified": modified}
 
 
+def dumps(result: dict[str, Any]) -> str:
+    """Indented JSON with each list of numbers on one line (histograms, load averages)."""
+    text = json.dumps(result, indent=2, default=float)
+    flat = re.compile(r"\[\s*((?:-?[\d.eE+-]+|null)(?:,\s*(?:-?[\d.eE+-]+|null))*)\s*\]")
+    return flat.sub(lambda m: "[" + ", ".join(x.strip() for x in m.group(1).split(",")) + "]", text)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m bench.platform",
@@ -977,7 +984,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print_table({"platform": result})
     out = args.json or (None if args.quick else REPO / "bench" / "platform.json")
     if out is not None:
-        out.write_text(json.dumps(result, indent=2, default=float) + "\n")
+        out.write_text(dumps(result) + "\n")
         print(f"wrote {out}", file=sys.stderr)
     return 0
 

@@ -3,6 +3,7 @@ neighbours' clean-up, and a short real run of `omnilab up --no-console` (integra
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Any
 
@@ -11,6 +12,7 @@ import pytest
 from bench.platform import (
     busy_processes,
     cpu_window,
+    dumps,
     hist_quantile,
     machine_busy_cores,
     read_threads,
@@ -222,3 +224,10 @@ def test_quick_hosts_only_run_returns_figures_for_the_three_hosts() -> None:
     assert "hosts idle busy0: CPU platform" in r["figures"]
     # every process of this run is gone
     assert not any(running(pid) for pid in v["pids"].values()), v["pids"]
+
+
+def test_dumps_keeps_the_data_and_puts_number_lists_on_one_line() -> None:
+    data = {"hist": [1, 2.5, None, -3e-05], "nested": {"names": ["a", "b"], "empty": []}}
+    text = dumps(data)
+    assert json.loads(text) == data
+    assert "[1, 2.5, null, -3e-05]" in text
