@@ -740,7 +740,7 @@ def _profile(platform: _Platform, window_s: float, folder: Path) -> dict[str, An
             )
         for name, (proc, path) in procs.items():
             try:
-                _, err = proc.communicate(timeout=seconds + 30)
+                _, err = proc.communicate(timeout=seconds + 60)
             except subprocess.TimeoutExpired:
                 proc.kill()
                 _, err = proc.communicate()
