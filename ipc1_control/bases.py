@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
@@ -128,6 +128,12 @@ class SystemWriter:
 
     def set_wheels(self, wheels: WheelState) -> None:
         self._base._wheels = wheels
+        self._base._wheels_build = None
+
+    def set_wheels_lazy(self, build: Callable[[], WheelState]) -> None:
+        """The wheels as a function that makes them, called at the first read (and only then):
+        the servo replaces them every 1 ms, readers look every 10 ms at most."""
+        self._base._wheels_build = build
 
     def set_mode(self, mode: Mode, reason: str = "") -> None:
         self._base._mode = mode
@@ -144,6 +150,7 @@ class SystemBase(_SingleWriter[SystemWriter]):
         self._velocity = Twist.zero()
         self._displacement = PeriodDisplacement.rest()
         self._wheels = WheelState.zeros(len(self.wheel_names))
+        self._wheels_build: Callable[[], WheelState] | None = None  # set_wheels_lazy's, unread
         self._mode = Mode.IDLE
         self._mode_reason = ""
 
@@ -167,6 +174,10 @@ class SystemBase(_SingleWriter[SystemWriter]):
 
     @property
     def wheels(self) -> WheelState:
+        build = self._wheels_build
+        if build is not None:
+            self._wheels = build()
+            self._wheels_build = None
         return self._wheels
 
     @property

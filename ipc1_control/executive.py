@@ -38,6 +38,7 @@ import threading
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, Protocol
 
 from ipc1_control.bases import (
@@ -301,14 +302,14 @@ class Controller:
             self._drive_back(tick.t)
             resync = True  # this tick still disabled: targets and controllers on fresh counts
         out = self.servo.tick(self._last_counts, self.system.displacement)
-        self.drive.send_duties(out.duty.tolist(), tick.t)
+        self.drive.send_duties(out.duties, tick.t)
         if self.servo.enabled:
             trip = self.overload.update(
                 self.servo_dt_s,
-                out.following_error_rad,
+                out.following_errors_rad,
                 self._current,
-                out.velocity_rad_s,
-                out.duty,
+                out.velocities_rad_s,
+                out.duties,
             )
             if trip is not None:
                 self.trigger_estop(tick.t, trip.message, wheel=trip.wheel, reason=trip.reason)
@@ -319,7 +320,8 @@ class Controller:
         elif tick.index % self._velocity_every == 0:
             # (not on the resync tick: its increment spans the whole gap, not one tick)
             self._sys.set_velocity(out.twist)
-        self._sys.set_wheels(out.wheel_state(tick.t, self._current))
+        # Built when read (report, recorder, mission: every 10 ms at most), not every tick.
+        self._sys.set_wheels_lazy(partial(out.wheel_state, tick.t, self._current))
 
     # -- quiet drive bus ------------------------------------------------------------------------
     def _drive_lost(self, t_s: float) -> None:

@@ -21,9 +21,10 @@ Design
   controllers are reset every tick, so enabling again causes no jump and no wound-up integral.
 * Pure: no clock, no Zenoh; `tick()` is given the counts and the displacement, and returns a
   `ServoOutput` the executive copies into the system base and onto `drive/cmd`.
-* Cost: the tick runs every millisecond, so its per-wheel state is tuples of plain floats (numpy's
-  per-call overhead dwarfs three multiplications) and the output's seven read-only arrays are
-  the rows of one array built in a single call. Same arithmetic, same results bit for bit.
+* Cost: the tick runs every millisecond, so its per-wheel state and its output are tuples of
+  plain floats (numpy's per-call overhead dwarfs three multiplications); the output's seven
+  read-only arrays are the rows of one array built in a single call, and only when read.
+  Same arithmetic, same results bit for bit.
 """
 
 from __future__ import annotations
@@ -44,22 +45,72 @@ from omnilab.robot import Robot
 
 @dataclass(frozen=True)
 class ServoOutput:
-    """One tick's result (arrays in wheel order, read-only)."""
+    """One tick's result, in wheel order.
 
-    duty: np.ndarray  # PWM duties to send on drive/cmd
-    target_rad: np.ndarray  # wheel angle targets after this tick's part of the period
-    position_rad: np.ndarray  # measured wheel angles
-    increment_rad: np.ndarray  # measured wheel angle change since the previous tick
-    velocity_rad_s: np.ndarray  # increment / tick
-    target_velocity_rad_s: np.ndarray  # this tick's target increment / tick
-    following_error_rad: np.ndarray  # target - position
+    The tick's values are tuples of plain floats (the plural names); the read-only arrays of
+    the singular names are built from them on first read, since at 1 kHz nothing but a
+    plot, a test or the system base's `WheelState` (read every 10 ms at most) wants arrays.
+    """
+
+    duties: tuple[float, ...]  # PWM duties to send on drive/cmd
+    targets_rad: tuple[float, ...]  # wheel angle targets after this tick's part of the period
+    positions_rad: tuple[float, ...]  # measured wheel angles
+    increments_rad: tuple[float, ...]  # measured wheel angle change since the previous tick
+    velocities_rad_s: tuple[float, ...]  # increment / tick
+    target_velocities_rad_s: tuple[float, ...]  # this tick's target increment / tick
+    following_errors_rad: tuple[float, ...]  # target - position
     pose: Pose2D  # odometer
     kinematics: OmniKinematics = field(repr=False, compare=False)
 
     @cached_property
+    def _rows(self) -> np.ndarray:
+        """The seven arrays as rows of ONE read-only array (rows of it are read-only views)."""
+        rows = np.array(
+            [
+                *self.duties,
+                *self.targets_rad,
+                *self.positions_rad,
+                *self.increments_rad,
+                *self.velocities_rad_s,
+                *self.target_velocities_rad_s,
+                *self.following_errors_rad,
+            ]
+        ).reshape(7, len(self.duties))
+        rows.flags.writeable = False
+        return rows
+
+    @property
+    def duty(self) -> np.ndarray:
+        return self._rows[0]
+
+    @property
+    def target_rad(self) -> np.ndarray:
+        return self._rows[1]
+
+    @property
+    def position_rad(self) -> np.ndarray:
+        return self._rows[2]
+
+    @property
+    def increment_rad(self) -> np.ndarray:
+        return self._rows[3]
+
+    @property
+    def velocity_rad_s(self) -> np.ndarray:
+        return self._rows[4]
+
+    @property
+    def target_velocity_rad_s(self) -> np.ndarray:
+        return self._rows[5]
+
+    @property
+    def following_error_rad(self) -> np.ndarray:
+        return self._rows[6]
+
+    @cached_property
     def twist(self) -> Twist:
         """Measured body twist (forward kinematics of velocity_rad_s), computed when asked."""
-        return self.kinematics.forward(self.velocity_rad_s)
+        return self.kinematics.forward(np.array(self.velocities_rad_s))
 
     def wheel_state(self, t_s: float, current_a: Sequence[float] | np.ndarray) -> WheelState:
         """The system base's record of this tick (currents come from drive/state)."""
@@ -238,22 +289,14 @@ class ServoLoop:
         target_velocity: tuple[float, ...],
     ) -> ServoOutput:
         targets, tick_s = self._targets, self.tick_s
-        velocity = [dq / tick_s for dq in increment]
-        error = [q_ref - q for q_ref, q in zip(targets, position, strict=True)]
-        # The seven read-only arrays as rows of ONE array: a single numpy construction and one
-        # read-only flag instead of seven of each (rows of a read-only array are read-only views).
-        rows = np.array(
-            [*duty, *targets, *position, *increment, *velocity, *target_velocity, *error]
-        ).reshape(7, self.n)
-        rows.flags.writeable = False
         return ServoOutput(
-            duty=rows[0],
-            target_rad=rows[1],
-            position_rad=rows[2],
-            increment_rad=rows[3],
-            velocity_rad_s=rows[4],
-            target_velocity_rad_s=rows[5],
-            following_error_rad=rows[6],
-            pose=self.odometer.pose,
-            kinematics=self.kinematics,
+            duty,
+            targets,
+            position,
+            increment,
+            tuple([dq / tick_s for dq in increment]),
+            target_velocity,
+            tuple([q_ref - q for q_ref, q in zip(targets, position, strict=True)]),
+            self.odometer.pose,
+            self.kinematics,
         )
