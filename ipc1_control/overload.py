@@ -1,30 +1,92 @@
 """Overload check of the joint axes (paper module g): which wheel, why, and a latched trip.
 
-Design
-------
-* Pure and cheap (a few numpy comparisons): meant to run EVERY servo tick with the wheel state
-  servo just produced, so `time_s` is resolved to one tick; the 200 ms report only reads the result.
-* Three conditions per wheel, each with its own timer (robot.overload):
-  following error |target - position| > following_error_limit_rad; motor current |i| >
-  current_limit_a; stall: |i| >= stall_current_a while |wheel speed| < stall_speed_rad_s.
-  Each `update(dt_s, ...)` says the wheels were in that state for `dt_s`; a condition that holds
-  for a total of `time_s` without interruption trips. Dropping below resets that timer to zero.
-* A non-finite measurement counts as above its limit: a broken sensor must not hide an overload.
-* The trip is latched: `update` keeps returning the same `OverloadTrip` (wheel, reason, value,
-  limit) until `reset()`, an explicit operator action. The caller turns it into the emergency stop
-  (duties to zero, mission aborted, an event).
+The question is not "is the current high?" but "is the motor pushing against something?". A
+robot that accelerates hard, or whose servo catches up after a late 1 ms loop, draws a large
+current too, but its own motion accounts for all of it; a motor that pushes a wall, an obstacle
+or a blocked wheel draws current that its motion does not explain.
+
+The model (docs/SIM.md's drive train, the robot description's numbers)
+-------------------------------------------------------------------------
+Per wheel i, at the wheel: J w_i' = eta N (k i_i - b N w_i) - r_w F_i, J = J_wheel + J_rotor N^2,
+F_i the force the tyre pushes the body with. The body (mass m, yaw inertia I, body frame) needs
+the wrench W = (m (a_x - omega v_y), m (a_y + omega v_x), I alpha) for its motion, and the wheels
+supply W = (r_w A)^T F, A the inverse-kinematics matrix (w = A v, ipc1_control/kinematics.py).
+With the body twist v = A^+ w taken from the wheels themselves (no slip):
+
+    i_explained = G w' + (b N / k) w + B (-m omega v_y, m omega v_x, 0)
+    G = (J 1 + A^+T M A^+) / (eta N k),   B = A^+T / (eta N k),   M = diag(m, m, I)
+
+(A^+T is the pseudo-inverse of A^T: exact for three wheels, the least-norm force share for more.)
+The current is torque / (k N eta) in both directions, as the plant model has it; a real gearbox
+back-driven passes eta instead of 1 / eta, which changes braking currents (< 0.9 A) by at most
+(1 - eta^2) 0.9 = 0.17 A, inside the margin (docs/IPC1.md).
+
+The load current is the part of a motor's current that its motion does not account for, counted
+in the direction the motor pushes: load = |i| - max(0, sign(i) i_explained). It is at most |i|
+(a motor carrying little current is not overloaded, however the robot moves); it is zero when the
+motion needs all of the current or more (a wheel slipping while it catches up accelerates faster
+than the body, so the wheel-based estimate explains more than the current, never less); it is the
+whole current when the motion needs none or the opposite (a wall stops the body while the motor
+still drives forward).
+
+Two measurements of the motor's current, both required
+------------------------------------------------------
+The current sensor (drive/state) is one sample per state; when states arrive late or bunched
+the loop's own ripple is sampled at the same phase every time and its mean comes out wrong
+(aliasing: a servo limit-cycling on 10 ms bunches of states showed 2.5 A of "load" in free
+space). The motor's electrical equation gives a second, alias-free one from what IPC-1 itself
+sent: i = (Vs clamp(u) - k N w) / R, whose window mean needs only the duties of every tick and the
+wheel angle change (counts). It is wrong where the amplifier limits the current (it overshoots)
+and by the error of R and Vs, but not where the sensor is. A load trips only when BOTH exceed
+the limit: at a wall both read the grip-limited 2.9 A; a false trip needs both to err the same
+way at once. Without duties (callers that have none) the sensor decides alone.
+
+Estimating w and w' from 1 ms encoder counts
+--------------------------------------------
+One count is 2 pi / 40000 rad of wheel; a 1 ms difference of counts is +-0.16 rad/s of speed and a
+1 ms second difference +-300 rad/s^2 (10 A through G): useless. Every signal is therefore put
+through the same linear filter H = box(window_s) * box(window_s), a trapezoid 2 window_s long:
+    w'_H = (mean w over the last window_s - mean w over the window_s before) / window_s
+is exactly H applied to w' (the means are count differences, so quantisation enters only at four
+instants), and the currents get the same H, so the linear relation above holds for the filtered
+signals through every transient (a PID's step, a catch-up) and only the counts' quantisation
+remains: under 2 counts / window_s^2 = 0.8 rad/s^2, 0.04 A through G, at 20 ms. A longer window
+lowers that with its square but delays a trip by twice its growth. The estimate is computed every
+`eval_every` ticks (the 10 ms kinematics period) from running sums that the 1 ms tick only
+extends; the load timer advances by that period.
+
+Other conditions, per tick:
+* motor current |i| > current_limit_a (motor protection, near the amplifier's limit): at that
+  current the motor's torque exceeds what the tyre's grip holds, so a wheel that can turn spins
+  up and its back-EMF brings the current down within 0.1 s; held for time_s it is a blocked
+  rotor, whatever the estimate says (it does not depend on the encoders at all);
+* following error |target - position| > following_error_limit_rad: the axis cannot follow its
+  target (blocked on a grippy floor, an encoder or amplifier fault).
+A load trip with the wheel not turning (|w_H| < stall_speed_rad_s) is reported as a stall.
+
+Samples are one per servo tick (robot.rates.servo_period_s): a late loop's catch-up ticks see the
+same drive state several times and then a jump, which the filter reads as a brief wrong
+acceleration; it lasts at most the gap plus 2 window_s, well below time_s, and a condition's
+timer restarts whenever it clears.
+A non-finite measurement counts as above its limit: a broken sensor must not hide an overload.
+The trip is latched: `update` keeps returning the same `OverloadTrip` until `reset()`, an
+explicit operator action. The caller turns it into the emergency stop.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from operator import mul
 
 import numpy as np
 
+from ipc1_control.kinematics import OmniKinematics
 from omnilab.robot import Overload, Robot
 
-REASONS = ("following_error", "current", "stall")
+CONDITIONS = ("following_error", "current", "load")  # each has a timer; a tie trips the first
+REASONS = ("following_error", "current", "load", "stall")  # stall: a load trip, wheel not turning
 _EPS_S = 1e-9  # float sums of dt reach time_s a hair early or late; treat as reached
 
 
@@ -35,7 +97,7 @@ class OverloadTrip:
     wheel: str
     wheel_index: int
     reason: str  # one of REASONS
-    value: float  # the measurement that was above its limit (following error [rad], current [A])
+    value: float  # what was above its limit: following error [rad], current or load current [A]
     limit: float
     held_s: float  # how long it was above
 
@@ -44,25 +106,170 @@ class OverloadTrip:
         what = {
             "following_error": f"following error {self.value:.3g} rad above {self.limit:.3g} rad",
             "current": f"motor current {self.value:.3g} A above {self.limit:.3g} A",
-            "stall": f"stalled: current {self.value:.3g} A with the wheel not turning",
+            "load": (
+                f"load current {self.value:.3g} A not explained by the robot's motion"
+                f" (limit {self.limit:.3g} A)"
+            ),
+            "stall": (
+                f"stalled: load current {self.value:.3g} A with the wheel not turning"
+                f" (limit {self.limit:.3g} A)"
+            ),
         }[self.reason]
         return f"overload on wheel {self.wheel}: {what} for {self.held_s:.3f} s"
 
 
-class OverloadMonitor:
-    """Per-wheel overload timers with a latched trip."""
+def _rows(matrix: np.ndarray) -> tuple[tuple[float, ...], ...]:
+    return tuple(tuple(float(v) for v in row) for row in np.asarray(matrix).tolist())
 
-    def __init__(self, config: Overload, wheel_names: Sequence[str]):
+
+@dataclass(frozen=True)
+class DriveModel:
+    """The drive train and body as the load estimate needs them (see the module docstring)."""
+
+    inertia_a_per_rad_s2: tuple[tuple[float, ...], ...]  # G (n, n): wheel accelerations -> A
+    friction_a_per_rad_s: float  # b N / k: viscous friction at a wheel speed -> A
+    twist_per_rad_s: tuple[tuple[float, ...], ...]  # A^+ (3, n): wheel speeds -> body twist
+    wrench_a_per_n: tuple[tuple[float, ...], ...]  # B (n, 3): body wrench [N, N, N m] -> A
+    mass_kg: float
+    supply_voltage_v: float  # the amplifier: V = clamp(u, +-max_duty) Vs
+    max_duty: float
+    back_emf_v_s_rad: float  # k N: volts per rad/s of wheel
+    resistance_ohm: float
+
+    @classmethod
+    def from_robot(cls, robot: Robot) -> DriveModel:
+        m = robot.motor
+        kin = OmniKinematics.from_robot(robot)
+        a_plus = kin.pseudo_inverse  # (3, n)
+        a_plus_t = np.linalg.pinv(kin.matrix.T)  # (n, 3): body wrench -> r_w * wheel forces
+        j_wheel = robot.wheels.inertia_kg_m2 + m.rotor_inertia_kg_m2 * m.gear_ratio**2
+        mass = np.diag([robot.body.mass_kg, robot.body.mass_kg, robot.body.inertia_kg_m2])
+        per_nm = 1.0 / (m.gear_efficiency * m.gear_ratio * m.torque_constant_nm_a)  # A per N m
+        g = (j_wheel * np.eye(kin.wheel_count) + a_plus_t @ mass @ a_plus) * per_nm
+        return cls(
+            inertia_a_per_rad_s2=_rows(g),
+            friction_a_per_rad_s=m.viscous_friction_nm_s * m.gear_ratio / m.torque_constant_nm_a,
+            twist_per_rad_s=_rows(a_plus),
+            wrench_a_per_n=_rows(a_plus_t * per_nm),
+            mass_kg=robot.body.mass_kg,
+            supply_voltage_v=robot.amplifier.supply_voltage_v,
+            max_duty=robot.amplifier.max_duty,
+            back_emf_v_s_rad=m.torque_constant_nm_a * m.gear_ratio,
+            resistance_ohm=m.resistance_ohm,
+        )
+
+    def explained_current_a(
+        self, accel_rad_s2: Sequence[float], speed_rad_s: Sequence[float]
+    ) -> list[float]:
+        """Current each motor needs for these wheel accelerations and speeds (no slip) [A]."""
+        rx, ry, rw = self.twist_per_rad_s
+        vx, vy = sum(map(mul, rx, speed_rad_s)), sum(map(mul, ry, speed_rad_s))
+        omega = sum(map(mul, rw, speed_rad_s))
+        m_omega = self.mass_kg * omega
+        fx, fy = -m_omega * vy, m_omega * vx  # m omega x v, the wrench that turns v with the body
+        c = self.friction_a_per_rad_s
+        out = []
+        for g_row, (bx, by, _), w in zip(
+            self.inertia_a_per_rad_s2, self.wrench_a_per_n, speed_rad_s, strict=True
+        ):
+            out.append(sum(map(mul, g_row, accel_rad_s2)) + c * w + bx * fx + by * fy)
+        return out
+
+    def voltage_v(self, duty: float) -> float:
+        """Amplifier output for a duty (NaN gives the saturated value: it cannot hide a load)."""
+        m = self.max_duty
+        d = m if not duty <= m else -m if duty < -m else duty
+        return d * self.supply_voltage_v
+
+
+def _floats(values: Sequence[float] | np.ndarray) -> Sequence[float]:
+    """Plain floats of a tick's per-wheel values (one call for an array; tuples as they are)."""
+    if isinstance(values, tuple | list):
+        return values
+    if isinstance(values, np.ndarray):
+        return values.tolist()
+    return [float(v) for v in values]
+
+
+def _span_sum(ring: list[float], start: int, count: int) -> float:
+    """Sum of `count` ring entries from index `start` on (indices taken modulo the length)."""
+    n = len(ring)
+    start %= n
+    end = start + count
+    if end <= n:
+        return sum(ring[start:end])
+    return sum(ring[start:]) + sum(ring[: end - n])
+
+
+def load_current_a(current_a: float, explained_a: float) -> float:
+    """The part of |current| that the motion does not explain, in the motor's direction [A].
+
+    NaN in, NaN out (the caller counts NaN as above any limit)."""
+    if not (math.isfinite(current_a) and math.isfinite(explained_a)):
+        return math.nan
+    if current_a >= 0.0:
+        return current_a - max(0.0, explained_a)
+    return -current_a - max(0.0, -explained_a)
+
+
+class OverloadMonitor:
+    """Per-wheel timers on the load current, the motor current and the following error."""
+
+    def __init__(
+        self,
+        config: Overload,
+        wheel_names: Sequence[str],
+        model: DriveModel,
+        *,
+        tick_s: float,
+        eval_every: int,
+    ):
+        if tick_s <= 0.0 or eval_every < 1:
+            raise ValueError("tick_s must be positive and eval_every at least 1")
         self.config = config
         self.wheel_names = tuple(wheel_names)
-        # timers[reason][wheel] [s]: lists of plain floats, updated every servo tick (numpy
-        # element access costs more than the arithmetic at this size).
-        self._timers_s = [[0.0] * len(self.wheel_names) for _ in REASONS]
+        self.model = model
+        self.tick_s = tick_s
+        self.eval_every = eval_every
+        n = len(self.wheel_names)
+        self.n = n
+        self.box = max(1, round(config.window_s / tick_s))
+        # H = box (*) box is a trapezoid over 2 box - 1 ticks. Applied to running sums it needs
+        # only sums of box values of a ring holding the last 2 box + 1 of them (see _estimate).
+        self._ring_len = 2 * self.box + 1
+        self._cleared()
         self._trip: OverloadTrip | None = None
+
+    def _cleared(self) -> None:
+        n, length = self.n, self._ring_len
+        # Running sums per wheel, one entry per tick, and rings of their last values: of the
+        # speed (wheel angle / tick), the sensor's current and the amplifier's voltage. Only
+        # differences within a ring are used, so their size never costs precision that matters
+        # (a wheel angle of 10^6 rad still leaves 10^-7 of its 1 ms unit).
+        self._sums = [[0.0] * n for _ in range(3)]
+        self._rings = [[[0.0] * length for _ in range(n)] for _ in range(3)]
+        self._samples = 0
+        self._model_samples = 0  # consecutive ticks with duties: the model's window is whole
+        self._bad_until = [0] * n  # a non-finite sample is in the window until this sample
+        self._voltages_v: list[float] | None = None  # what the last tick's duties applied
+        # timers[condition][wheel] [s], conditions in CONDITIONS order: plain floats.
+        self._timers_s = [[0.0] * n for _ in CONDITIONS]
+        # The latest estimate (every eval_every ticks), for the trip message and for tests.
+        self.load_a: list[float] = [0.0] * n  # the smaller of the two measurements' load
+        self.sensor_load_a: list[float] = [0.0] * n
+        self.model_load_a: list[float] = [math.nan] * n  # NaN: no duties given
+        self.speed_rad_s: list[float] = [0.0] * n
 
     @classmethod
     def from_robot(cls, robot: Robot) -> OverloadMonitor:
-        return cls(robot.overload, [w.name for w in robot.wheels.wheel])
+        rates = robot.rates
+        return cls(
+            robot.overload,
+            [w.name for w in robot.wheels.wheel],
+            DriveModel.from_robot(robot),
+            tick_s=rates.servo_period_s,
+            eval_every=rates.ticks(rates.kinematics_period_s),
+        )
 
     @property
     def tripped(self) -> OverloadTrip | None:
@@ -70,13 +277,71 @@ class OverloadMonitor:
 
     @property
     def timers_s(self) -> np.ndarray:
-        """(reason, wheel) time each condition has held [s] (copy, for the report)."""
+        """(condition, wheel) time each condition has held [s] (copy, for the report)."""
         return np.array(self._timers_s)
 
+    @property
+    def window_span_s(self) -> float:
+        """How much history one load estimate uses (2 window_s): its delay behind a load."""
+        return 2 * self.box * self.tick_s
+
     def reset(self) -> None:
-        """Clear the latch and every timer (operator's explicit reset)."""
+        """Clear the latch, every timer and the estimate's history (operator's explicit reset)."""
         self._trip = None
-        self._timers_s = [[0.0] * len(self.wheel_names) for _ in REASONS]
+        self._cleared()
+
+    def _estimate(self) -> None:
+        """Load current per wheel from the rings (every eval_every ticks).
+
+        With S the running sum of a signal x (S_t - S_t-1 = x_t) and b = box:
+        H x at t = (sum of S_t-b+1 .. S_t - sum of S_t-2b+1 .. S_t-b) / b^2, a trapezoid over
+        x_t-2b+2 .. x_t; the second difference (S_t - 2 S_t-b + S_t-2b) / (b^2 tick) is H x'.
+        The sensor's current is taken one tick earlier (it is sampled at the state, the speed and
+        the model's current are means over the tick before it; see the module docstring).
+        The model's current is (V - k N w) / R, so its H is (H V - k N H w) / R.
+        """
+        b, length = self.box, self._ring_len
+        k = self._samples % length  # the oldest entry (t - 2b); the newest is k - 1
+        scale, accel_scale = 1.0 / (b * b), 1.0 / (b * b * self.tick_s)
+        speed_rings, sensor_rings, volt_rings = self._rings
+        with_model = self._model_samples >= length
+        emf, ohm = self.model.back_emf_v_s_rad, self.model.resistance_ohm
+        speed, accel, sensor, model = [], [], [], []
+        for w in range(self.n):
+            if not (math.isfinite(self._sums[0][w]) and math.isfinite(self._sums[1][w])):
+                # A non-finite sample poisoned the running sums: start this wheel's history
+                # again and count its estimate as above the limit until the window is refilled.
+                for kind in range(3):
+                    self._sums[kind][w] = 0.0
+                    self._rings[kind][w] = [0.0] * length
+                self._bad_until[w] = self._samples + length
+            ring = speed_rings[w]
+            h_speed = (_span_sum(ring, k + b + 1, b) - _span_sum(ring, k + 1, b)) * scale
+            speed.append(h_speed)
+            accel.append((ring[k - 1] - 2.0 * ring[(k + b) % length] + ring[k]) * accel_scale)
+            ring = sensor_rings[w]
+            sensor.append((_span_sum(ring, k + b, b) - _span_sum(ring, k, b)) * scale)
+            if with_model:
+                ring = volt_rings[w]
+                h_volt = (_span_sum(ring, k + b + 1, b) - _span_sum(ring, k + 1, b)) * scale
+                model.append((h_volt - emf * h_speed) / ohm)
+        explained = self.model.explained_current_a(accel, speed)
+        self.speed_rad_s = speed
+        bad = [self._samples < until for until in self._bad_until]
+        self.sensor_load_a = [
+            math.nan if bad[w] else load_current_a(sensor[w], explained[w]) for w in range(self.n)
+        ]
+        if not with_model:  # no duties for the whole window: the sensor alone
+            self.model_load_a = [math.nan] * self.n
+            self.load_a = self.sensor_load_a
+            return
+        self.model_load_a = [
+            math.nan if bad[w] else load_current_a(model[w], explained[w]) for w in range(self.n)
+        ]
+        # Both must be above the limit: the smaller decides (NaN, a broken sample, counts as
+        # above in both).
+        pairs = zip(self.sensor_load_a, self.model_load_a, strict=True)
+        self.load_a = [m if not s <= m else s for s, m in pairs]
 
     def update(
         self,
@@ -84,42 +349,90 @@ class OverloadMonitor:
         following_error_rad: Sequence[float] | np.ndarray,
         current_a: Sequence[float] | np.ndarray,
         velocity_rad_s: Sequence[float] | np.ndarray,
+        duty: Sequence[float] | np.ndarray | None = None,
     ) -> OverloadTrip | None:
-        """The wheels were in this state for `dt_s`; return the (latched) trip, if any."""
+        """One servo tick (the state held for `dt_s`); return the (latched) trip, if any.
+
+        `velocity_rad_s` is the measured wheel increment over the tick divided by the tick (the
+        servo's output) and `current_a` the motor currents of the same drive state; `duty` the
+        duties sent this tick (they act until the next), for the model's current.
+        """
         if self._trip is not None:
             return self._trip
         c = self.config
-        limits = (c.following_error_limit_rad, c.current_limit_a, c.stall_current_a)
-        err_timers, cur_timers, stall_timers = self._timers_s
+        err_timers, cur_timers, load_timers = self._timers_s
         dt = max(dt_s, 0.0)
         trip_s = c.time_s - _EPS_S
         due = False  # some timer reached time_s: find which below, in the tie-breaking order
-        # Plain floats: for three wheels a Python loop is several times cheaper than numpy calls.
-        for w in range(len(self.wheel_names)):
-            err = abs(float(following_error_rad[w]))
-            cur = abs(float(current_a[w]))
-            vel = abs(float(velocity_rad_s[w]))
+        err_limit, cur_limit = c.following_error_limit_rad, c.current_limit_a
+        speed_sums, sensor_sums, volt_sums = self._sums
+        speed_rings, sensor_rings, volt_rings = self._rings
+        k = self._samples % self._ring_len
+        volts = self._voltages_v
+        # Plain floats: for three wheels a Python loop is several times cheaper than numpy calls,
+        # and one tolist() is cheaper than indexing an array element by element.
+        errs = _floats(following_error_rad)
+        currents = _floats(current_a)
+        speeds = _floats(velocity_rad_s)
+        for w in range(self.n):
+            cur = currents[w]
+            speed_rings[w][k] = speed_sums[w] = speed_sums[w] + speeds[w]
+            sensor_rings[w][k] = sensor_sums[w] = sensor_sums[w] + cur
+            if volts is not None:  # the last tick's voltage drove the motor over this increment
+                volt_rings[w][k] = volt_sums[w] = volt_sums[w] + volts[w]
             # `not (x <= limit)` is True for NaN: a broken measurement counts as above.
-            t = err_timers[w] = err_timers[w] + dt if not err <= limits[0] else 0.0
+            t = err_timers[w] = err_timers[w] + dt if not abs(errs[w]) <= err_limit else 0.0
             due = due or (t >= trip_s and t > 0.0)
-            t = cur_timers[w] = cur_timers[w] + dt if not cur <= limits[1] else 0.0
+            t = cur_timers[w] = cur_timers[w] + dt if not abs(cur) <= cur_limit else 0.0
             due = due or (t >= trip_s and t > 0.0)
-            stalled = not cur < limits[2] and not vel >= c.stall_speed_rad_s
-            t = stall_timers[w] = stall_timers[w] + dt if stalled else 0.0
-            due = due or (t >= trip_s and t > 0.0)
+        self._model_samples = 0 if volts is None else self._model_samples + 1
+        if duty is None:
+            self._voltages_v = None
+        else:
+            vs, top = self.model.supply_voltage_v, self.model.max_duty
+            # clamp(u, +-max_duty) Vs; NaN gives the saturated value (it cannot hide a load)
+            self._voltages_v = [
+                (top if not u <= top else -top if u < -top else u) * vs for u in _floats(duty)
+            ]
+        self._samples += 1
+        if self._samples >= self._ring_len and self._samples % self.eval_every == 0:
+            self._estimate()
+            step, limit = dt * self.eval_every, c.load_current_limit_a
+            for w, load in enumerate(self.load_a):
+                t = load_timers[w] = load_timers[w] + step if not load <= limit else 0.0
+                due = due or (t >= trip_s and t > 0.0)
         if not due:
             return None
-        for r, timers in enumerate(self._timers_s):  # reason order, then wheel order, decides a tie
+        return self._latch(following_error_rad, current_a)
+
+    def _latch(
+        self,
+        following_error_rad: Sequence[float] | np.ndarray,
+        current_a: Sequence[float] | np.ndarray,
+    ) -> OverloadTrip | None:
+        c = self.config
+        trip_s = c.time_s - _EPS_S
+        for r, timers in enumerate(self._timers_s):  # condition order, then wheel order: a tie
             for w, held_s in enumerate(timers):
-                if held_s >= trip_s and held_s > 0.0:
-                    values = (following_error_rad, current_a, current_a)[r]
-                    self._trip = OverloadTrip(
-                        wheel=self.wheel_names[w],
-                        wheel_index=w,
-                        reason=REASONS[r],
-                        value=abs(float(values[w])),
-                        limit=float(limits[r]),
-                        held_s=held_s,
-                    )
-                    return self._trip
+                if not (held_s >= trip_s and held_s > 0.0):
+                    continue
+                if r == 0:
+                    reason = "following_error"
+                    value, limit = abs(float(following_error_rad[w])), c.following_error_limit_rad
+                elif r == 1:
+                    reason, value, limit = "current", abs(float(current_a[w])), c.current_limit_a
+                else:
+                    # Loaded with the wheel not turning: a stall (blocked wheel, grippy floor).
+                    turning = abs(self.speed_rad_s[w]) >= c.stall_speed_rad_s
+                    reason = "load" if turning else "stall"
+                    value, limit = self.load_a[w], c.load_current_limit_a
+                self._trip = OverloadTrip(
+                    wheel=self.wheel_names[w],
+                    wheel_index=w,
+                    reason=reason,
+                    value=value,
+                    limit=float(limit),
+                    held_s=held_s,
+                )
+                return self._trip
         return None

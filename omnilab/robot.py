@@ -177,14 +177,19 @@ class Servo:
 
 @dataclass(frozen=True, kw_only=True)
 class Overload:
-    """Paper module g: when a joint axis counts as overloaded, which triggers the e-stop."""
+    """Paper module g: when a joint axis counts as overloaded, which triggers the e-stop.
 
-    following_error_limit_rad: float = spec(1.0, min=0.001, max=1000.0, unit="rad")  # at the wheel
-    current_limit_a: float = spec(4.0, min=0.01, max=1000.0, unit="A")
+    ipc1_control/overload.py has the model; docs/IPC1.md derives the default numbers."""
+
+    # Current its motion does not explain (pushing a wall, an obstacle, a blocked wheel).
+    load_current_limit_a: float = spec(1.5, min=0.01, max=1000.0, unit="A")
+    # Box of the speed estimate; the load estimate spans twice this (quantisation vs. delay).
+    window_s: float = spec(0.02, min=0.002, max=0.2, unit="s")
+    # Motor protection: |current| above this means a blocked rotor (keep below the amplifier's).
+    current_limit_a: float = spec(5.0, min=0.01, max=1000.0, unit="A")
+    following_error_limit_rad: float = spec(2.0, min=0.001, max=1000.0, unit="rad")  # at the wheel
     time_s: float = spec(0.2, min=0.0, max=10.0, unit="s")  # how long above a limit
     stall_speed_rad_s: float = spec(0.5, min=0.0, max=100.0, unit="rad/s")  # wheel "not turning"
-    # Stall: motor current at least this while the wheel is not turning (normal driving < 1 A).
-    stall_current_a: float = spec(2.0, min=0.01, max=1000.0, unit="A")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -105,7 +105,7 @@ def test_driving_into_a_wall_with_sonar_off_ends_in_an_estop_naming_the_wheel(
     # Driving forward loads w1 and w3 (drive directions +-30 deg off the motion); w2's drive
     # direction is perpendicular to the motion, so it cannot be the one overloaded.
     assert estops[0]["wheel"] in ("w1", "w3")
-    assert estops[0]["reason"] in ("following_error", "current", "stall")
+    assert estops[0]["reason"] in ("following_error", "current", "load", "stall")
     assert estops[0]["wheel"] in rig.c.system.mode_reason
     x, _, _ = rig.truth_xy()
     assert x < 0.7 + 0.01  # the wall stopped it, it did not pass through

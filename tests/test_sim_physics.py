@@ -159,7 +159,7 @@ def test_driving_into_a_wall_stops_there_wheels_slip_current_rises(robot: Robot)
         assert sign * plant.drive.current_a[i] == pytest.approx(i_exp, rel=0.02)
         # far above free running, and above the level IPC-1's overload check looks for
         assert abs(plant.drive.current_a[i]) > 5 * free_current
-        assert abs(plant.drive.current_a[i]) > robot.overload.stall_current_a
+        assert abs(plant.drive.current_a[i]) > robot.overload.load_current_limit_a
 
 
 def test_on_a_grippy_floor_the_motor_stalls_at_the_amplifier_current_limit() -> None:

@@ -231,7 +231,8 @@ def test_driving_blind_into_a_wall_trips_the_overload_estop_which_stays_latched(
     assert estop["t"] - contact[0] <= 0.5, f"e-stop {estop['t'] - contact[0]:.3f} s after contact"
     wheels = {w.name for w in stack.robot.wheels.wheel}
     assert estop["wheel"] in wheels and estop["wheel"] in estop["message"], estop
-    assert estop["reason"] in ("current", "stall", "following_error"), estop
+    # On the default floor the tyres slip at their grip: current the motion does not explain.
+    assert estop["reason"] == "load", estop
     stack.settle()
     time.sleep(0.5)  # the latch must hold across time, not just be observed once
     assert stack.status()["mode"] == "estop"
