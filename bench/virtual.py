@@ -2,12 +2,14 @@
 
     .venv/bin/python -m bench.virtual [--quick] [--json FILE] [--profile]
 
-Runs a mission (examples/square.task; --quick: a 1 m line) through `omnilab.virtual` twice:
-once as `omnilab run --virtual` does (the honest figure: simulated seconds per wall second and
-per CPU second of this process, which a loaded machine does not distort), and once with every
-task of every host wrapped in a timer, for the cost per simulated millisecond of each task next
-to the budget the 20x target leaves (1 ms / 20 = 50 us for all of them together). --profile
-adds the top functions from cProfile.
+Runs a mission (examples/square.task; --quick: a 1 m line) through `omnilab.virtual`:
+once exactly as `omnilab run --virtual --seed 1` does (`run_virtual`, default world): its
+`speedup` is the figure the command prints ("x real time"), next to the same per CPU second of
+this process, which a loaded machine distorts less; once more with every task of every host
+wrapped in a timer, for the cost per simulated millisecond of each task next to the budget the
+20x target leaves (1 ms / 20 = 50 us for all of them together); and (not --quick) the whole
+command in a child process, start-up and shutdown included, against its 3 s target.
+--profile adds the top functions from cProfile.
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ import io
 import json
 import os
 import pstats
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -25,11 +30,12 @@ from typing import Any
 
 from omnilab.robot import load_robot
 from omnilab.runtime import Scheduler, Tick
-from omnilab.virtual import VirtualRun
-from sim.worldfile import World
+from omnilab.virtual import VirtualRun, run_virtual
+from sim.worldfile import World, load_world
 
 REPO = Path(__file__).resolve().parent.parent
 TARGET_SPEEDUP = 20.0  # issue 8: at least 20x real time on this 2-core machine
+TARGET_COMMAND_S = 3.0  # issue 11: the whole `omnilab run examples/square.task --virtual` command
 QUICK_MISSION = "speed 0.3\naccel 0.5\nline by 1 0\n"
 
 
@@ -41,20 +47,42 @@ def _build(mission: str | Path) -> VirtualRun:
 
 
 def speedup(mission: str | Path) -> dict[str, float]:
-    run = _build(mission)
-    cpu0, wall0, ticks0 = time.process_time(), time.perf_counter(), run.ticks
-    summary = run.run(timeout_s=120.0)
-    wall = time.perf_counter() - wall0
+    """The run as the command makes it (default world, seed 1): its own speed-up line, and the
+    same simulated time per CPU second of this process."""
+    VirtualRun(load_robot(), World(name="warm-up"))  # imports (filterpy...) before the clock
+    cpu0 = time.process_time()  # as the run's line, which counts from its first step
+    summary = run_virtual(load_robot(), load_world(None), mission, seed=1, timeout_s=120.0)
     cpu = time.process_time() - cpu0
-    sim = (run.ticks - ticks0) * run.dt_s
+    sim, wall = summary.simulated_s, summary.wall_s
     return {
         "completed": float(summary.completed),
         "simulated_s": sim,
         "wall_s": wall,
         "cpu_s": cpu,
-        "speedup_wall": sim / wall,
+        "speedup_wall": summary.speedup,  # what `omnilab run --virtual` prints
         "speedup_cpu": sim / cpu,
-        "us_per_ms_wall": wall / (run.ticks - ticks0) * 1e6,
+        "us_per_ms_wall": wall / sim * 1e3,
+        "us_per_ms_cpu": cpu / sim * 1e3,
+    }
+
+
+def command(taskfile: Path, timeout_s: float = 120.0) -> dict[str, float]:
+    """The whole `omnilab run TASKFILE --virtual --seed 1` in a child process [s], start-up,
+    run and shutdown, and the speed-up its own line reports."""
+    with tempfile.TemporaryDirectory() as run_dir:
+        argv = [sys.executable, "-m", "omnilab.cli", "run", str(taskfile), "--virtual"]
+        argv += ["--seed", "1", "--run-dir", run_dir]
+        t0 = time.perf_counter()
+        done = subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s, check=False)
+        command_s = time.perf_counter() - t0
+        summary = json.loads((Path(run_dir) / "summary.json").read_text())
+    return {
+        "exit_code": float(done.returncode),
+        "command_s": command_s,
+        "run_wall_s": float(summary["wall_s"]),
+        "outside_run_s": command_s - float(summary["wall_s"]),  # start-up and shutdown
+        "speedup_line": float(summary["speedup"]),
+        "target_command_s": TARGET_COMMAND_S,
     }
 
 
@@ -118,7 +146,7 @@ def main() -> None:
     load = os.getloadavg()[0]
     s = speedup(mission)
     b = breakdown(mission)
-    result = {
+    result: dict[str, Any] = {
         "mission": "1 m line" if args.quick else "examples/square.task",
         "load_average_1min": load,
         "speedup": s,
@@ -127,10 +155,18 @@ def main() -> None:
     }
     print(f"mission {result['mission']}, load average {load:.2f} on {os.cpu_count()} cores")
     print(
-        f"speed-up {s['speedup_wall']:.1f}x wall, {s['speedup_cpu']:.1f}x per CPU second "
-        f"(target >= {TARGET_SPEEDUP:g}x): {s['simulated_s']:.2f} s simulated in "
-        f"{s['wall_s']:.2f} s wall, {s['cpu_s']:.2f} s CPU"
+        f"speed-up {s['speedup_wall']:.1f}x real time (the run's own line), "
+        f"{s['speedup_cpu']:.1f}x per CPU second (target >= {TARGET_SPEEDUP:g}x): "
+        f"{s['simulated_s']:.2f} s simulated in {s['wall_s']:.2f} s wall, {s['cpu_s']:.2f} s CPU"
     )
+    if not args.quick:
+        c = command(REPO / "examples" / "square.task")
+        result["command"] = c
+        print(
+            f"whole command {c['command_s']:.2f} s (target {TARGET_COMMAND_S:g} s): run "
+            f"{c['run_wall_s']:.2f} s at {c['speedup_line']:.1f}x, start-up and shutdown "
+            f"{c['outside_run_s']:.2f} s"
+        )
     print(
         f"cost per simulated ms: {b['us_per_ms_total']:.0f} us "
         f"(budget at {TARGET_SPEEDUP:g}x: {b['budget_us_per_ms_at_target']:.0f} us), "
