@@ -264,7 +264,10 @@ def proc(**kw: object) -> ProcessInfo:
 
 def test_a_host_is_starting_until_its_token_then_up_then_late_past_the_timeout() -> None:
     assert host_state(proc(), None, 103.0) == ("starting", "3 s")
-    assert host_state(proc(up_after_s=1.5), True, 103.0) == ("up", "pid 7, came up in 1.5 s")
+    assert host_state(proc(up_after_s=1.5), True, 103.0) == (
+        "up",
+        "pid 7, seen up 1.5 s after start",
+    )
     # 20 s timeout, started at t = 100 s: at 121 s it is one second over
     kind, detail = host_state(proc(), False, 121.0)
     assert kind == "late" and "over the 20 s timeout" in detail
@@ -289,5 +292,7 @@ def test_without_omnilab_up_only_the_tokens_are_known() -> None:
     assert host_state(None, None, 0.0)[0] == "not seen"
     assert host_state(None, True, 0.0)[0] == "up"
     assert host_state(None, False, 0.0)[0] == "lost"
+    # under omnilab up, a child not launched yet (the console comes first) is starting
+    assert host_state(None, None, 0.0, supervised=True) == ("starting", "being launched")
     lines = panels.hosts_panel(ConsoleState(), 0.0).plain.splitlines()
     assert [line.split()[0] for line in lines] == ["world", "IPC-2", "IPC-1"]

@@ -329,17 +329,7 @@ def test_hosts_panel_follows_a_host_from_starting_to_up(robot: Robot) -> None:
             await settle(pilot, lambda: "world" in app.state.processes)
             lines = hosts_text(app).splitlines()
             # the world's token was seen at the first poll, 2.5 s after its start
-            assert lines[0].split() == [
-                "world",
-                "up",
-                "pid",
-                "101,",
-                "came",
-                "up",
-                "in",
-                "2.5",
-                "s",
-            ]
+            assert lines[0] == "world  up        pid 101, seen up 2.5 s after start"
             assert lines[1].split()[:2] == ["IPC-2", "starting"]
             assert lines[2].split()[:2] == ["IPC-1", "starting"]
             app.backend.inbox.put(("alive", ("ipc1", True)))  # what the bridge queues

@@ -45,7 +45,8 @@ from tui.screens import (
 from tui.state import ConsoleState, ProcessInfo, TeachPoint, host_state
 
 JOG_RESEND_S = 0.1  # a held key repeats ~30/s; one command per 0.1 s keeps the deadman fed
-REFRESH_S = 0.1  # queue drain and redraw
+REFRESH_S = 0.1  # queue drain and map redraw: at most 10 Hz, the rows that changed
+PANEL_TICKS = 2  # panels at most every 2nd tick (5 Hz): IPC-1 and IPC-2 report at 5 Hz
 JOG_SPEED_STEP_M_S = 0.05
 OBSTACLE_ID = "console-obstacle"
 OBSTACLE_AHEAD_M = 1.0  # centre of the G obstacle in front of the robot's centre
@@ -280,6 +281,7 @@ class OmnilabConsole(App[int]):
         task_folders: list[Path] | None = None,
         record_dir: Path | None = None,
         startup: list[dict[str, Any]] | None = None,
+        on_screen: Callable[[], None] | None = None,
     ):
         super().__init__()
         self.robot = robot
@@ -294,7 +296,11 @@ class OmnilabConsole(App[int]):
         self._faults = ("", "")
         self._shown_dead: set[str] = set()
         self._last_full_s = -math.inf
+        self._ticks = 0
+        self._pending = False  # data arrived (or a second passed) that panels have not shown
         self._startup = list(startup or [])  # commands sent once IPC-1 first reports
+        self._on_screen = on_screen
+        self.state.supervised = supervisor is not None
         self.state.jog_speed_m_s = min(self.state.jog_speed_m_s, robot.limits.max_speed_m_s)
 
     # -- layout ---------------------------------------------------------------------------------
@@ -328,14 +334,28 @@ class OmnilabConsole(App[int]):
         self._map = self.query_one(MapWidget)
         self._hosts = self.query_one("#hosts", Panel)
         self._panels = list(self.query(Panel))
-        self.run_worker(self._start_backend, thread=True, exclusive=False, group="backend")
         self.set_interval(REFRESH_S, self.tick)
+        # The screen first, then what competes with it for the CPU: Zenoh's import and session,
+        # and `on_screen` (`omnilab up` starts its three children there).
+        self.call_after_refresh(self._after_first_frame)
+
+    def _after_first_frame(self) -> None:
+        self.run_worker(self._start_backend, thread=True, exclusive=False, group="backend")
+        if self._on_screen is not None:
+            self.run_worker(self._run_on_screen, thread=True, exclusive=False, group="start")
 
     def _start_backend(self) -> None:
         try:
             self.backend.start()
         except Exception as exc:  # shown, not fatal: the console still works as a viewer
             self.call_from_thread(self.state.log, f"cannot connect: {exc}")
+
+    def _run_on_screen(self) -> None:
+        assert self._on_screen is not None
+        try:
+            self._on_screen()
+        except Exception as exc:  # e.g. a child that cannot be executed: shown, not fatal
+            self.call_from_thread(self.state.log, f"FAILED to start: {exc}")
 
     # -- the refresh loop -----------------------------------------------------------------------
     def drain(self) -> int:
@@ -369,9 +389,16 @@ class OmnilabConsole(App[int]):
                 self._send_startup(request)
             self._startup.clear()
         now = self.now()
+        self._ticks += 1
         if changed or now - self._last_full_s >= 1.0:  # at least 1 Hz: staleness must show
-            self._last_full_s = now
-            self.refresh_panels()
+            self._pending = True
+        if self._pending:
+            self._map.redraw()  # motion shows here: every tick, only the rows that changed
+            if self._ticks % PANEL_TICKS == 0:
+                self._last_full_s = now
+                self._pending = False
+                for panel in self._panels:
+                    panel.refresh_content()
 
     def refresh_panels(self) -> None:
         for panel in self._panels:

@@ -197,7 +197,8 @@ def hosts_panel(state: ConsoleState, now_s: float, width: int = 90) -> Text:
     t = Text()
     names = list(state.processes) or list(HOST_NAMES)
     for i, name in enumerate(names):
-        kind, detail = host_state(state.processes.get(name), state.alive.get(name), now_s)
+        proc = state.processes.get(name)
+        kind, detail = host_state(proc, state.alive.get(name), now_s, state.supervised)
         t.append(f"{HOST_LABEL.get(name, name):6}", style="bold")
         t.append(f" {kind:8} ", style=HOST_STYLE.get(kind, "bold"))
         room = max(0, width - 17)

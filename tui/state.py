@@ -77,15 +77,20 @@ class ProcessInfo:
 HOST_NAMES = ("world", "ipc2", "ipc1")  # the order `omnilab up` starts them in
 
 
-def host_state(proc: ProcessInfo | None, alive: bool | None, now_s: float) -> tuple[str, str]:
+def host_state(
+    proc: ProcessInfo | None, alive: bool | None, now_s: float, supervised: bool = False
+) -> tuple[str, str]:
     """One host's state and what to say about it, from the launcher's view of the process (None
-    under `omnilab tui`) and its liveliness token (None: never seen).
+    under `omnilab tui`, or under `omnilab up` (`supervised`) before it is launched) and its
+    liveliness token (None: never seen).
 
     States: 'up'; 'starting' (running, token not seen yet, within the timeout); 'late' (the
     same past the timeout); 'lost' (came up, token gone while the process runs: hung, or its
     network); 'failed' (exited before it ever came up); 'down' (exited after it came up);
     'not seen' and 'lost' also for `omnilab tui`, which knows only the tokens.
     """
+    if proc is None and supervised:
+        return ("up", "liveliness token seen") if alive else ("starting", "being launched")
     if proc is None:
         if alive:
             return "up", "liveliness token seen"
@@ -98,7 +103,7 @@ def host_state(proc: ProcessInfo | None, alive: bool | None, now_s: float) -> tu
             detail += f": {proc.last_line()}"
         return ("down" if proc.came_up else "failed"), detail
     if alive:
-        came = "" if proc.up_after_s is None else f", came up in {proc.up_after_s:.1f} s"
+        came = "" if proc.up_after_s is None else f", seen up {proc.up_after_s:.1f} s after start"
         return "up", f"pid {proc.pid}{came}"
     if proc.came_up:
         return "lost", f"pid {proc.pid} runs, its liveliness token is gone"
@@ -140,6 +145,7 @@ class ConsoleState:
     recording: str = ""  # path of the recording the console started, "" when none
     obstacle_id: str = ""  # the obstacle G placed, "" when none
     wall_clock: Callable[[], float] = field(default=time.time, repr=False)  # event-log stamps
+    supervised: bool = False  # under `omnilab up`: its children are being (or were) launched
 
     # -- updates from the buses -----------------------------------------------------------------
     def on_ipc1_status(self, data: dict[str, Any], now_s: float) -> None:

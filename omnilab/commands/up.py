@@ -223,11 +223,15 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGHUP)}
     try:
         print(f"omnilab up: logs in {run_dir}")
-        # All at once: start-up costs (imports, a session) overlap, so on a busy machine the
-        # wait is the slowest child's, not the sum. IPC-2 waits for the world by itself.
-        for name in ORDER:
-            sup.start(name)
+
+        def start_all() -> None:
+            # All at once: start-up costs (imports, a session) overlap, so on a busy machine
+            # the wait is the slowest child's, not the sum. IPC-2 waits for the world by itself.
+            for name in ORDER:
+                sup.start(name)
+
         if args.no_console:
+            start_all()
             wait_alive(sup, robot, ORDER, args.timeout)
             print("omnilab up: all processes up; ctrl+c stops them")
             signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -246,7 +250,9 @@ def run(args: argparse.Namespace) -> int:
             path = str(Path(args.record).resolve())
             startup.append({"cmd": "record", "action": "start", "path": path})
         backend = Bridge(robot)
-        app = OmnilabConsole(robot, backend, supervisor=sup, startup=startup)
+        # The children start once the console is on screen (on_screen): started before it, their
+        # imports and sessions (3 processes on 2 cores) delayed its first frame by seconds.
+        app = OmnilabConsole(robot, backend, supervisor=sup, startup=startup, on_screen=start_all)
         try:
             app.run()
         finally:
