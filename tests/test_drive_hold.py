@@ -30,7 +30,7 @@ from ipc1_control.bases import Mode
 from ipc1_control.executive import DRIVE_LOST
 from link.bus import DriveState
 from omnilab.errors import ConfigError
-from omnilab.launcher import ProcessGroup, wait_for
+from omnilab.launcher import ProcessGroup
 from omnilab.robot import Robot, load_robot
 from omnilab.runtime import Tick
 from sim.plant import Plant
@@ -305,28 +305,25 @@ def test_a_world_stopped_for_0_3_s_under_a_jog_is_a_hold_not_an_estop(stack: Sta
                 time.sleep(0.1)
 
         jog_for(1.0)
-        t_stop = time.monotonic()
         stack.group.signal("sim", signal.SIGSTOP)
         try:
             time.sleep(0.3)
         finally:
             stack.group.signal("sim", signal.SIGCONT)
+        x_cont = stack.truth.now.x
         jog_for(1.0)
         lost = stack.wait_event("drive_lost", 5.0)
         back = stack.wait_event("drive_back", 5.0)
         # The hold began after the timeout and ended when the world ran again: the quiet spell
         # is the 0.3 s stop (load can lengthen it; it cannot be shorter than the timeout).
         assert lost["t"] <= back["t"]
-        assert robot_timeout(stack) <= back["quiet_s"] < 3.0, back
+        assert stack.robot.amplifier.drive_timeout_s <= back["quiet_s"] < 3.0, back
         assert stack.find("estop") is None, stack.logs()
         report = stack.status()
         assert report["mode"] != "estop" and not report["executive"]["drive_lost"]
-        assert wait_for(lambda: time.monotonic() - t_stop > 1.0, 2.0)
-        # The robot drove on after the hold (the jog was taken up again).
-        assert stack.truth.speed_m_s() > 0.05 or stack.status()["mode"] == "jog"
+        # The jog was taken up again after the hold: a second of 0.2 m/s (0.2 s of ramp) drives
+        # about 0.18 m forward; half of it is plenty on a loaded machine.
+        moved = stack.truth.now.x - x_cont
+        assert moved > 0.09, f"moved {moved:.3f} m after the hold{stack.logs()}"
     finally:
         status.close()
-
-
-def robot_timeout(stack: Stack) -> float:
-    return stack.robot.amplifier.drive_timeout_s
