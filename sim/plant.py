@@ -23,6 +23,10 @@ from sim.motor import DriveTrain, MotorParams
 from sim.worldfile import Box, Circle, Event, Shape, Wall, World
 
 ROBOT_CATEGORY = 0b1  # the robot's own shape; sonar rays mask it out
+# `Body.force = (fx, fy)` and `Body.torque = t` by the properties' own setters, without the
+# extra call pymunk's attribute hook (TypingAttrMixing.__setattr__) adds to every assignment.
+_SET_FORCE = pymunk.Body.__dict__["force"].fset
+_SET_TORQUE = pymunk.Body.__dict__["torque"].fset
 OBSTACLE_CATEGORY = 0b10
 
 
@@ -210,8 +214,19 @@ class Plant:
         # solved for F (below), so the stiff tyre never rings on the light wheel; the body side
         # (pymunk) stays explicit, stable while k_eff (1/m + l^2 n / I) h < 1 (docs/SIM.md).
         soften = 1.0 / (1.0 + k_tyre * radius * radius * h_over_j)
-        speed = drive.speed_rad_s
         drag_v, drag_w = self.drag_n_s_m, self.drag_n_m_s
+        # The drive train's state and constants as locals, its torque and its Euler step written
+        # out (DriveTrain.motor_torque_nm and .advance, the same operations in the same order:
+        # the results are bit for bit theirs): it runs per wheel per substep.
+        p = drive.p
+        speed, angle_rad, current_a = drive.speed_rad_s, drive.angle_rad, drive.current_a
+        voltage_v, torque_gain = drive._voltage_v, drive._torque_gain
+        gear, k_motor, r_ohm = p.gear_ratio, p.torque_constant_nm_a, p.resistance_ohm
+        limit_a, b_visc, inertia = p.current_limit_a, p.viscous_friction_nm_s, p.inertia_kg_m2
+        slip, traction = self.slip_m_s, self.traction_n
+        # The properties' setters themselves: pymunk's attribute hook adds a call to every `=`.
+        set_force, set_torque = _SET_FORCE, _SET_TORQUE
+        step = self.space.step
         for _ in range(self.substeps):
             angle = body.angle
             c, s = math.cos(angle), math.sin(angle)
@@ -223,23 +238,34 @@ class Plant:
             for i, (rx, ry), (dx, dy) in self._wheels:
                 # contact-point velocity along the drive direction: d . (v + omega x r)
                 u = dx * (vbx - omega * ry) + dy * (vby + omega * rx)
-                tau_m = drive.motor_torque_nm(i)
+                # motor torque at the wheel (sim/motor.py), the amplifier's current limit
+                # by comparisons (`not <=` gives the limit for NaN, as min did)
+                w_motor = gear * speed[i]
+                current = (voltage_v[i] - k_motor * w_motor) / r_ohm
+                if not current <= limit_a:
+                    current = limit_a
+                elif current < -limit_a:
+                    current = -limit_a
+                current_a[i] = current
+                tau_m = torque_gain * (k_motor * current - b_visc * w_motor)
                 force = k_tyre * (radius * (speed[i] + tau_m * h_over_j) - u) * soften
                 # friction limit, as max(-f, min(f, force)) (NaN gives f, as min did), cheaper
                 if not force <= f_max:
                     force = f_max
                 elif force < -f_max:
                     force = -f_max
-                drive.advance(i, tau_m - force * radius, h)
-                self.slip_m_s[i] = speed[i] * radius - u
-                self.traction_n[i] = force
+                w = speed[i] + (tau_m - force * radius) / inertia * h  # DriveTrain.advance
+                speed[i] = w
+                angle_rad[i] += w * h
+                slip[i] = w * radius - u
+                traction[i] = force
                 fx += force * dx
                 fy += force * dy
                 torque += rx * force * dy - ry * force * dx
             # world-frame force at the centre: tyres (rotated) minus the floor's drag
-            body.force = (c * fx - s * fy - drag_v * vwx, s * fx + c * fy - drag_v * vwy)
-            body.torque = torque - drag_w * omega
-            self.space.step(h)
+            set_force(body, (c * fx - s * fy - drag_v * vwx, s * fx + c * fy - drag_v * vwy))
+            set_torque(body, torque - drag_w * omega)
+            step(h)
         self.t += dt
 
     # -- what can be observed ----------------------------------------------------------------------
