@@ -34,6 +34,7 @@ ALL = (
     "virtual",
     "system",
     "platform",
+    "console",
 )
 
 
