@@ -59,6 +59,8 @@ JOG_FLIP_S = 2.0  # forward, then back, for this long each: 0.4 m at 0.2 m/s, th
 JOG_RESEND_S = 0.1  # well inside limits.jog_deadman_s (0.6 s); the console resends at 0.1 s
 SETTLE_S = 1.5  # after a phase's driver starts, before its window
 READY_TIMEOUT_S = 60.0  # every host reporting after `up` said so; 40 s seen on a loaded box
+COMMAND_TIMEOUT_S = 5.0
+MISSION_START_S = 30.0  # from M (or the start command) to IPC-1 in mission mode
 REPORT_WAIT_S = 5.0  # for each end's snapshot: sim/status comes at 1 Hz, late on a busy box
 OVERFLOW_EDGE_US = 1e8  # a last edge this large stands for infinity
 
@@ -467,7 +469,8 @@ class _Platform:
         self.session = open_session(self.robot.network, "console")
         keys = Keys.of(self.robot.network)
         self.monitor = _Monitor(self.session, keys)
-        self.client = Ipc1Client(self.session, keys)
+        # 5 s per command: at load 15-20 a 2 s query timed out although IPC-1 acted on it.
+        self.client = Ipc1Client(self.session, keys, timeout_s=COMMAND_TIMEOUT_S)
 
     def wait_ready(self, timeout_s: float) -> float | None:
         """Seconds from start until every host reports and IPC-1 sees; None if not in time."""
@@ -557,14 +560,15 @@ class _Driver:
             self.thread.start()
         elif self.phase == "mission":
             wait_for(lambda: sonar_fresh(p.monitor.report("ipc1") if p.monitor else {}), 15.0)
+            refused = ""
             if p.console:
                 self._mission_from_console()
             else:
                 reply = p.client.start_file(str(SQUARE))
-                if not reply.get("ok"):
-                    self.error = f"mission refused: {reply.get('reason')}"
-            if not wait_for(lambda: p.ipc1_mode() in ("mission", "paused"), 10.0):
-                self.error = self.error or f"no mission mode (mode {p.ipc1_mode()!r})"
+                if not reply.get("ok"):  # a timed-out reply may still have started it
+                    refused = f"mission refused: {reply.get('reason')}; "
+            if not wait_for(lambda: p.ipc1_mode() in ("mission", "paused"), MISSION_START_S):
+                self.error = f"{refused}no mission mode (mode {p.ipc1_mode()!r})"
 
     def _mission_from_console(self) -> None:
         """M, then square.task in the picker, as in tests/test_tui_tmux.py."""
