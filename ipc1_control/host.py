@@ -230,6 +230,9 @@ def run_ipc1(
             **sched.stats.summary(),
             "drive_states": controller.drive_states,
             "bad_drive_states": drive.bad_states,
+            "drive_bus": robot.network.drive_bus,
+            "drive_losses": controller.drive_losses,  # holds on a quiet drive bus
+            "drive_torn_reads": getattr(drive, "torn_reads", 0),
             "mode": controller.system.mode.value,
         }
         say("stopped: " + json.dumps(final))
