@@ -310,6 +310,7 @@ class Controller:
                 self._current,
                 out.velocities_rad_s,
                 out.duties,
+                self._state_seq,
             )
             if trip is not None:
                 self.trigger_estop(tick.t, trip.message, wheel=trip.wheel, reason=trip.reason)

@@ -64,10 +64,14 @@ Other conditions, per tick:
   target (blocked on a grippy floor, an encoder or amplifier fault).
 A load trip with the wheel not turning (|w_H| < stall_speed_rad_s) is reported as a stall.
 
-Samples are one per servo tick (robot.rates.servo_period_s): a late loop's catch-up ticks see the
-same drive state several times and then a jump, which the filter reads as a brief wrong
-acceleration; it lasts at most the gap plus 2 window_s, well below time_s, and a condition's
-timer restarts whenever it clears.
+The samples are the world's: given the drive state's seq (its physics step count), the estimate
+puts each state at its own step, so IPC-1's tick jitter does not enter the accelerations (a 1 ms
+misplacement of a 5 rad/s wheel's angle is 50 rad/s^2, 2 A, in a 20 ms second difference; a loaded
+machine showed -12..+3 A of "load" in free motion that way). A state seen again (a late loop's
+catch-up ticks) adds nothing; missed states are filled in (angle spread evenly, current
+interpolated, the duties sent meanwhile averaged); a gap longer than the window restarts the
+history and its load timer (after a drive-bus hold nothing is known of the gap, and the motors
+were not driven). Without seqs one call is one sample.
 A non-finite measurement counts as above its limit: a broken sensor must not hide an overload.
 The trip is latched: `update` keeps returning the same `OverloadTrip` until `reset()`, an
 explicit operator action. The caller turns it into the emergency stop.
@@ -223,8 +227,9 @@ class OverloadMonitor:
         *,
         tick_s: float,
         eval_every: int,
+        sample_s: float | None = None,
     ):
-        if tick_s <= 0.0 or eval_every < 1:
+        if tick_s <= 0.0 or eval_every < 1 or (sample_s is not None and sample_s <= 0.0):
             raise ValueError("tick_s must be positive and eval_every at least 1")
         self.config = config
         self.wheel_names = tuple(wheel_names)
@@ -233,7 +238,9 @@ class OverloadMonitor:
         self.eval_every = eval_every
         n = len(self.wheel_names)
         self.n = n
-        self.box = max(1, round(config.window_s / tick_s))
+        # One estimate sample per world step (drive state); without seqs, one per call.
+        self.sample_s = tick_s if sample_s is None else sample_s
+        self.box = max(1, round(config.window_s / self.sample_s))
         # H = box (*) box is a trapezoid over 2 box - 1 ticks. Applied to running sums it needs
         # only sums of box values of a ring holding the last 2 box + 1 of them (see _estimate).
         self._ring_len = 2 * self.box + 1
@@ -248,10 +255,15 @@ class OverloadMonitor:
         # (a wheel angle of 10^6 rad still leaves 10^-7 of its 1 ms unit).
         self._sums = [[0.0] * n for _ in range(3)]
         self._rings = [[[0.0] * length for _ in range(n)] for _ in range(3)]
-        self._samples = 0
-        self._model_samples = 0  # consecutive ticks with duties: the model's window is whole
+        self._samples = 0  # samples appended (one per world step when the state's seq is known)
+        self._filled = 0  # samples since the history (re)started: the window is whole at length
+        self._model_samples = 0  # consecutive samples with duties: the model's window is whole
         self._bad_until = [0] * n  # a non-finite sample is in the window until this sample
-        self._voltages_v: list[float] | None = None  # what the last tick's duties applied
+        self._calls = 0  # update() calls: the estimate runs every eval_every of them
+        self._last_seq: int | None = None  # the drive state's seq of the newest sample
+        self._last_current = [0.0] * n  # its currents, for interpolating over missed states
+        self._pending_v = [0.0] * n  # voltages of the duties sent since the newest sample
+        self._pending_n = 0
         # timers[condition][wheel] [s], conditions in CONDITIONS order: plain floats.
         self._timers_s = [[0.0] * n for _ in CONDITIONS]
         # The latest estimate (every eval_every ticks), for the trip message and for tests.
@@ -269,6 +281,7 @@ class OverloadMonitor:
             DriveModel.from_robot(robot),
             tick_s=rates.servo_period_s,
             eval_every=rates.ticks(rates.kinematics_period_s),
+            sample_s=rates.physics_period_s,
         )
 
     @property
@@ -283,7 +296,7 @@ class OverloadMonitor:
     @property
     def window_span_s(self) -> float:
         """How much history one load estimate uses (2 window_s): its delay behind a load."""
-        return 2 * self.box * self.tick_s
+        return 2 * self.box * self.sample_s
 
     def reset(self) -> None:
         """Clear the latch, every timer and the estimate's history (operator's explicit reset)."""
@@ -302,7 +315,7 @@ class OverloadMonitor:
         """
         b, length = self.box, self._ring_len
         k = self._samples % length  # the oldest entry (t - 2b); the newest is k - 1
-        scale, accel_scale = 1.0 / (b * b), 1.0 / (b * b * self.tick_s)
+        scale, accel_scale = 1.0 / (b * b), 1.0 / (b * b * self.sample_s)
         speed_rings, sensor_rings, volt_rings = self._rings
         with_model = self._model_samples >= length
         emf, ohm = self.model.back_emf_v_s_rad, self.model.resistance_ohm
@@ -350,12 +363,16 @@ class OverloadMonitor:
         current_a: Sequence[float] | np.ndarray,
         velocity_rad_s: Sequence[float] | np.ndarray,
         duty: Sequence[float] | np.ndarray | None = None,
+        state_seq: int | None = None,
     ) -> OverloadTrip | None:
         """One servo tick (the state held for `dt_s`); return the (latched) trip, if any.
 
-        `velocity_rad_s` is the measured wheel increment over the tick divided by the tick (the
-        servo's output) and `current_a` the motor currents of the same drive state; `duty` the
-        duties sent this tick (they act until the next), for the model's current.
+        `velocity_rad_s` is the measured wheel increment since the previous call divided by the
+        tick (the servo's output), `current_a` the motor currents of the same drive state, `duty`
+        the duties sent this tick (they act until the next), for the model's current, and
+        `state_seq` the drive state's sequence number (the world's step count): with it the
+        estimate is built on the world's time line, not on IPC-1's ticks, so a late or jittery
+        loop, a repeated state or a missed one does not distort it (see the module docstring).
         """
         if self._trip is not None:
             return self._trip
@@ -365,37 +382,40 @@ class OverloadMonitor:
         trip_s = c.time_s - _EPS_S
         due = False  # some timer reached time_s: find which below, in the tie-breaking order
         err_limit, cur_limit = c.following_error_limit_rad, c.current_limit_a
-        speed_sums, sensor_sums, volt_sums = self._sums
-        speed_rings, sensor_rings, volt_rings = self._rings
-        k = self._samples % self._ring_len
-        volts = self._voltages_v
         # Plain floats: for three wheels a Python loop is several times cheaper than numpy calls,
         # and one tolist() is cheaper than indexing an array element by element.
         errs = _floats(following_error_rad)
         currents = _floats(current_a)
         speeds = _floats(velocity_rad_s)
         for w in range(self.n):
-            cur = currents[w]
-            speed_rings[w][k] = speed_sums[w] = speed_sums[w] + speeds[w]
-            sensor_rings[w][k] = sensor_sums[w] = sensor_sums[w] + cur
-            if volts is not None:  # the last tick's voltage drove the motor over this increment
-                volt_rings[w][k] = volt_sums[w] = volt_sums[w] + volts[w]
             # `not (x <= limit)` is True for NaN: a broken measurement counts as above.
             t = err_timers[w] = err_timers[w] + dt if not abs(errs[w]) <= err_limit else 0.0
             due = due or (t >= trip_s and t > 0.0)
-            t = cur_timers[w] = cur_timers[w] + dt if not abs(cur) <= cur_limit else 0.0
+            t = cur_timers[w] = cur_timers[w] + dt if not abs(currents[w]) <= cur_limit else 0.0
             due = due or (t >= trip_s and t > 0.0)
-        self._model_samples = 0 if volts is None else self._model_samples + 1
+        # The estimate's samples: world steps since the newest sample (1 without a seq).
+        steps = 1
+        if state_seq is not None:
+            last, self._last_seq = self._last_seq, state_seq
+            if last is not None:
+                steps = (state_seq - last) & 0xFFFFFFFF
+                if steps > self._ring_len:  # a hold, a restarted world: start the history again
+                    self._restart()
+                    steps = 1
+        if steps:
+            self._append(steps, currents, speeds)
         if duty is None:
-            self._voltages_v = None
+            self._model_samples = 0
+            self._pending_n = 0
         else:
             vs, top = self.model.supply_voltage_v, self.model.max_duty
-            # clamp(u, +-max_duty) Vs; NaN gives the saturated value (it cannot hide a load)
-            self._voltages_v = [
-                (top if not u <= top else -top if u < -top else u) * vs for u in _floats(duty)
-            ]
-        self._samples += 1
-        if self._samples >= self._ring_len and self._samples % self.eval_every == 0:
+            pending = self._pending_v
+            for w, u in enumerate(_floats(duty)):
+                # clamp(u, +-max_duty) Vs; NaN gives the saturated value (it cannot hide a load)
+                pending[w] += (top if not u <= top else -top if u < -top else u) * vs
+            self._pending_n += 1
+        self._calls += 1
+        if self._filled >= self._ring_len and self._calls % self.eval_every == 0:
             self._estimate()
             step, limit = dt * self.eval_every, c.load_current_limit_a
             for w, load in enumerate(self.load_a):
@@ -404,6 +424,56 @@ class OverloadMonitor:
         if not due:
             return None
         return self._latch(following_error_rad, current_a)
+
+    def _restart(self) -> None:
+        """Start the estimate's history again (its load timers with it): nothing is known of
+        what happened in a gap longer than the window."""
+        self._filled = 0
+        self._model_samples = 0
+        self._timers_s[2] = [0.0] * self.n
+
+    def _append(self, steps: int, currents: Sequence[float], speeds: Sequence[float]) -> None:
+        """Extend the running sums by `steps` world steps ending at this drive state.
+
+        Over missed states the wheel angle is spread evenly (constant speed), the sensor's current
+        interpolated from the previous sample, and the duties sent meanwhile averaged: the
+        voltage they applied during those steps.
+        """
+        speed_sums, sensor_sums, volt_sums = self._sums
+        speed_rings, sensor_rings, volt_rings = self._rings
+        length = self._ring_len
+        per_step = self.tick_s / (self.sample_s * steps)  # increment / tick -> per world step
+        with_volts = self._pending_n > 0
+        inv_n = 1.0 / self._pending_n if with_volts else 0.0
+        last_current = self._last_current
+        for w in range(self.n):
+            speed, cur = speeds[w] * per_step, currents[w]
+            volt = self._pending_v[w] * inv_n
+            k = self._samples % length
+            if steps == 1:
+                speed_rings[w][k] = speed_sums[w] = speed_sums[w] + speed
+                sensor_rings[w][k] = sensor_sums[w] = sensor_sums[w] + cur
+                if with_volts:  # the duties sent since the last state drove this increment
+                    volt_rings[w][k] = volt_sums[w] = volt_sums[w] + volt
+                continue
+            c0, dc = last_current[w], (cur - last_current[w]) / steps
+            s_sum, c_sum, v_sum = speed_sums[w], sensor_sums[w], volt_sums[w]
+            s_ring, c_ring, v_ring = speed_rings[w], sensor_rings[w], volt_rings[w]
+            for j in range(1, steps + 1):
+                kj = (k + j - 1) % length
+                s_sum += speed
+                c_sum += c0 + dc * j
+                s_ring[kj], c_ring[kj] = s_sum, c_sum
+                if with_volts:
+                    v_sum += volt
+                    v_ring[kj] = v_sum
+            speed_sums[w], sensor_sums[w], volt_sums[w] = s_sum, c_sum, v_sum
+        self._last_current = list(currents)
+        self._samples += steps
+        self._filled += steps
+        self._model_samples = self._model_samples + steps if with_volts else 0
+        self._pending_v = [0.0] * self.n
+        self._pending_n = 0
 
     def _latch(
         self,

@@ -20,6 +20,7 @@ the load estimate spans 2 window_s = 40 ms and is evaluated every 10 ms.
 from __future__ import annotations
 
 import math
+import random
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -337,6 +338,60 @@ def test_a_push_against_a_wall_at_full_duty_trips_within_half_a_second(
     assert ov.time_s < feed.trip_t - contact <= 0.5
     assert trip.value == pytest.approx(2.91, abs=0.05)
     assert "load current" in trip.message and "not explained" in trip.message
+
+
+def test_states_placed_at_their_own_world_step_keep_the_estimate_through_jitter(
+    robot: Robot, drive: Drive
+) -> None:
+    # The hard acceleration along x again (1 m/s^2 to 0.8 m/s and back), computed per world step,
+    # but IPC-1's ticks see the states with a jittering lag of 0..2 steps (a state seen twice,
+    # then one skipped). Given each state's seq the monitor places it at its own step: the only
+    # errors left are quantisation and the interpolation over a skipped state, so the load stays
+    # as small as on time (< 0.1 A, see the first test). Placed at IPC-1's ticks instead, a
+    # 1..2 ms misplaced angle of a wheel at up to 14 rad/s is 14..28 mrad in a 20 ms second
+    # difference, 35..70 rad/s^2 at one of its four points, 1.3..2.5 A through G's 0.036 A per
+    # rad/s^2; where the lags at the points partly cancel, still well over 0.5 A.
+    a, top = robot.limits.max_accel_m_s2, robot.limits.max_speed_m_s
+    profile = trapezoid(a, top / a, 0.3)
+    steps = round((2 * top / a + 0.6) / DT)
+    angle, counts, currents, duties = [0.0] * 3, [], [], []
+    speed = [0.0] * 3
+    for k in range(steps):
+        ax = profile(k * DT)
+        step_counts, step_currents, step_duties = [], [], []
+        for i, (dx, _) in enumerate(DIRECTIONS):
+            w_dot = dx * ax / drive.r_w
+            w1 = speed[i] + w_dot * DT
+            angle[i] += 0.5 * (speed[i] + w1) * DT
+            i_a = drive.current_a(w_dot, w1, 2.0 / 3.0 * drive.mass * dx * ax)
+            step_duties.append(drive.duty(i_a, 0.5 * (speed[i] + w1)))
+            speed[i] = w1
+            step_counts.append(math.floor(angle[i] * drive.counts_per_rad))
+            step_currents.append(i_a)
+        counts.append(step_counts)
+        currents.append(step_currents)
+        duties.append(step_duties)
+    # Seeded lags of 0..2 steps, never growing by more than one a tick (no state goes back).
+    rng, lags = random.Random(11), [0]
+    for _ in range(steps):
+        lags.append(min(lags[-1] + 1, rng.choice((0, 0, 1, 2))))
+    peaks = {}
+    for with_seq in (True, False):
+        mon = OverloadMonitor.from_robot(robot)
+        peak, seen = 0.0, 0
+        for j in range(1, steps):
+            s_j = j - lags[j]
+            vel = [
+                (c1 - c0) / drive.counts_per_rad / DT
+                for c0, c1 in zip(counts[seen], counts[s_j], strict=True)
+            ]
+            seen = s_j
+            seq = s_j if with_seq else None
+            assert mon.update(DT, [0.0] * 3, currents[s_j], vel, duties[s_j], seq) is None
+            peak = max(peak, *mon.sensor_load_a)
+        peaks[with_seq] = peak
+    assert peaks[True] < 0.1
+    assert peaks[False] > 0.5  # what the seq is for
 
 
 # -- timers, latch, broken sensors ------------------------------------------------------------
