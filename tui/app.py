@@ -47,6 +47,9 @@ from tui.state import ConsoleState, ProcessInfo, TeachPoint, host_state
 JOG_RESEND_S = 0.1  # a held key repeats ~30/s; one command per 0.1 s keeps the deadman fed
 REFRESH_S = 0.1  # queue drain and map redraw: at most 10 Hz, the rows that changed
 PANEL_TICKS = 2  # panels at most every 2nd tick (5 Hz): IPC-1 and IPC-2 report at 5 Hz
+SLOW_PANEL_TICKS = 4  # link and sonar figures at 2.5 Hz: they change on every report (rtt,
+# heartbeat age, lateness, centimetres of range), and each pass of Textual's compositor over a
+# panel cost ~20 ms of CPU here (0.09 core at 4.4 passes/s idle); the map shows the beams at 10 Hz
 JOG_SPEED_STEP_M_S = 0.05
 OBSTACLE_ID = "console-obstacle"
 OBSTACLE_AHEAD_M = 1.0  # centre of the G obstacle in front of the robot's centre
@@ -186,10 +189,12 @@ class Panel(Static):
 
     DEFAULT_CSS = "Panel { border: round $primary; padding: 0 1; height: auto; }"
 
-    def __init__(self, title: str, content: Callable[[], Any], **kw: Any):
+    def __init__(self, title: str, content: Callable[[], Any], every: int = PANEL_TICKS, **kw: Any):
         super().__init__(**kw)
         self.border_title = title
         self.content_fn = content
+        self.every = every  # refreshed at most every `every` ticks of the console
+        self.dirty = True  # data arrived since its last refresh
 
     def on_mount(self) -> None:
         self._last: Any = None
@@ -297,7 +302,7 @@ class OmnilabConsole(App[int]):
         self._shown_dead: set[str] = set()
         self._last_full_s = -math.inf
         self._ticks = 0
-        self._pending = False  # data arrived (or a second passed) that panels have not shown
+        self._pending = False  # data arrived (or a second passed) that the map has not drawn
         self._startup = list(startup or [])  # commands sent once IPC-1 first reports
         self._on_screen = on_screen
         self.state.supervised = supervisor is not None
@@ -316,10 +321,16 @@ class OmnilabConsole(App[int]):
                 yield Panel("status", lambda: panels.status_panel(s, now()), id="status")
                 yield Panel("wheels", lambda: panels.wheels_panel(s, now()), id="wheels")
                 yield Panel(
-                    "link · IPC-2 · executive", lambda: panels.link_panel(s, now()), id="link"
+                    "link · IPC-2 · executive",
+                    lambda: panels.link_panel(s, now()),
+                    every=SLOW_PANEL_TICKS,
+                    id="link",
                 )
                 yield Panel(
-                    "sonar", lambda: panels.sonar_panel(s, now(), self.robot, 30), id="sonar"
+                    "sonar",
+                    lambda: panels.sonar_panel(s, now(), self.robot, 30),
+                    every=SLOW_PANEL_TICKS,
+                    id="sonar",
                 )
         yield Panel("events", lambda: panels.events_panel(s, 6), id="events")
         yield Footer()
@@ -391,14 +402,17 @@ class OmnilabConsole(App[int]):
         now = self.now()
         self._ticks += 1
         if changed or now - self._last_full_s >= 1.0:  # at least 1 Hz: staleness must show
+            self._last_full_s = now
             self._pending = True
+            for panel in self._panels:
+                panel.dirty = True
         if self._pending:
             self._map.redraw()  # motion shows here: every tick, only the rows that changed
-            if self._ticks % PANEL_TICKS == 0:
-                self._last_full_s = now
-                self._pending = False
-                for panel in self._panels:
-                    panel.refresh_content()
+            self._pending = False
+        for panel in self._panels:
+            if panel.dirty and self._ticks % panel.every == 0:
+                panel.dirty = False
+                panel.refresh_content()
 
     def refresh_panels(self) -> None:
         for panel in self._panels:
