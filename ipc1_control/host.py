@@ -154,7 +154,7 @@ def run_ipc1(
         sched.stop()
 
     old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    say(try_realtime())
+    say(try_realtime(REALTIME_PRIORITY))
     session = open_session(robot.network, "ipc1")
     closers: list[Any] = []
     try:

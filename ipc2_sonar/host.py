@@ -166,7 +166,7 @@ def run_ipc2(
             s.stop()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    say(try_realtime())
+    say(try_realtime(REALTIME_PRIORITY))
     session = open_session(robot.network, "ipc2")
     closers: list[Any] = []
     try:

@@ -57,6 +57,9 @@ def zenoh_config(
         json.dumps({"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2}),
     )
     conf.insert_json5("scouting/multicast/enabled", "false")
+    # Zenoh's own shared-memory transport is unused (the drive bus has its own segment) and
+    # starts two watchdog threads at SCHED_FIFO beside the host's tick thread: off.
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     conf.insert_json5("transport/link/tx/lease", json.dumps(lease_ms))
     conf.insert_json5("transport/link/tx/keep_alive", json.dumps(4))
     if network.zenoh_config:

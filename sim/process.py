@@ -260,6 +260,7 @@ class ShmWorldDriveBus:
         self._owner = ShmDriveOwner(segment_path(robot.network))
         self.path = self._owner.path
         self.reinitialised = self._owner.reinitialised
+        self.swept = self._owner.swept  # killed runs' segments removed on the way in
         self.latest_command = self._owner.latest_command  # bound: no extra call per tick
         self.publish_state = self._owner.publish_state
 
@@ -336,7 +337,7 @@ def run_world(
 
     core = WorldCore(robot, world)
     keys = Keys.of(robot.network)
-    say(try_realtime())
+    say(try_realtime(REALTIME_PRIORITY))
     # The world is the hardware: it must not lose time after a stall of its process, or the robot
     # falls behind its controller's plan and the servo pushes it hard (false overloads). It steps
     # the missed physics ticks back to back (about 80 us each) for up to half a second.
@@ -387,8 +388,11 @@ def run_world(
 
         drive = open_world_drive_bus(robot, session, keys)
         declared.append(drive)
-        if isinstance(drive, ShmWorldDriveBus) and drive.reinitialised:
-            say(f"drive bus segment {drive.path} from an earlier run {drive.reinitialised}")
+        if isinstance(drive, ShmWorldDriveBus):
+            if drive.reinitialised:
+                say(f"drive bus segment {drive.path} from an earlier run {drive.reinitialised}")
+            if drive.swept:
+                say(f"removed {len(drive.swept)} drive bus segment(s) of killed worlds")
         truth_pub = session.declare_publisher(keys.sim_truth)
         status_pub = session.declare_publisher(keys.sim_status)
         declared += [truth_pub, status_pub]
