@@ -145,12 +145,51 @@ def _init_header(mm: mmap.mmap, generation: int) -> None:
     _HEADER.pack_into(mm, 0, MAGIC, LAYOUT_VERSION, SLOT_CAPACITY, os.getpid(), 0, generation)
 
 
+def _pid_alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # someone else's live process
+    return True
+
+
+def sweep_stale(directory: Path, keep: Path | None = None) -> list[Path]:
+    """Unlink drive segments whose owner (a world) is dead: killed runs on other ports.
+
+    A SIGKILLed world cannot unlink its segment, and tests start worlds on fresh ports, so
+    without this /dev/shm fills with one 4 KiB page per killed run. Only files of our layout with
+    a dead owner pid go; `keep` (the caller's own name) is left for the in-place takeover.
+    """
+    removed: list[Path] = []
+    for path in directory.glob("omnilab-*-drive"):
+        if keep is not None and path == keep:
+            continue
+        try:
+            with open(path, "rb") as f:
+                head = f.read(_HEADER.size)
+            if len(head) < _HEADER.size:
+                continue
+            magic, version, _cap, pid, _closed, _gen = _HEADER.unpack(head)
+            if magic != MAGIC or version != LAYOUT_VERSION or _pid_alive(pid):
+                continue
+            path.unlink()
+            removed.append(path)
+        except OSError:
+            continue  # gone meanwhile, or not ours to read
+    return removed
+
+
 class ShmDriveOwner:
     """The world's end: creates (or re-initialises) the segment, reads `cmd`, writes `state`."""
 
     def __init__(self, path: Path):
         self.path = path
         self.reinitialised = ""  # "", "in place" or "replaced": what start found
+        self.swept = sweep_stale(path.parent, keep=path)  # killed runs' segments
         fd = self._open_or_create()
         try:
             self._seg = _Segment(fd, os.fstat(fd).st_ino)

@@ -298,3 +298,30 @@ def test_the_world_and_ipc1_ends_carry_worldcore_payloads(net_robot: Robot) -> N
         ipc1.close()
         world.close()
     assert not world.path.exists()
+
+
+def test_a_starting_world_sweeps_segments_of_dead_worlds_only(tmp_path: Path) -> None:
+    dead = tmp_path / "omnilab-x-00000000-drive"
+    live = tmp_path / "omnilab-y-11111111-drive"
+    foreign = tmp_path / "omnilab-z-22222222-drive"
+    # A segment left by a killed world: our layout, owner pid that no longer exists. Spawned and
+    # reaped here, so its pid is known to be dead.
+    running = ShmDriveOwner(live)  # this process: alive
+    child = mp.get_context("spawn").Process(target=os.getpid)
+    child.start()
+    child.join(30.0)
+    killed = ShmDriveOwner(dead)
+    killed._seg.close()  # no close(): the file stays, as after SIGKILL
+    with open(dead, "r+b") as f:
+        f.seek(16)
+        f.write(struct.pack("<I", child.pid))
+    foreign.write_bytes(b"x" * 600)  # not our layout: never touched
+    try:
+        owner = ShmDriveOwner(tmp_path / "omnilab-w-33333333-drive")
+        try:
+            assert owner.swept == [dead]
+            assert not dead.exists() and live.exists() and foreign.exists()
+        finally:
+            owner.close()
+    finally:
+        running.close()
