@@ -30,6 +30,7 @@ ALL = (
     "ipc1_tick",
     "sim",
     "link",
+    "drive",
     "sonar",
     "virtual",
     "system",
