@@ -244,6 +244,7 @@ class OverloadMonitor:
         # H = box (*) box is a trapezoid over 2 box - 1 ticks. Applied to running sums it needs
         # only sums of box values of a ring holding the last 2 box + 1 of them (see _estimate).
         self._ring_len = 2 * self.box + 1
+        self._load_n = max(1, round(config.time_s / (eval_every * tick_s)))
         self._cleared()
         self._trip: OverloadTrip | None = None
 
@@ -264,6 +265,10 @@ class OverloadMonitor:
         self._last_current = [0.0] * n  # its currents, for interpolating over missed states
         self._pending_v = [0.0] * n  # voltages of the duties sent since the newest sample
         self._pending_n = 0
+        # The last time_s of load estimates per wheel (one every eval_every calls).
+        self._load_hist = [[0.0] * self._load_n for _ in range(n)]
+        self._load_count = 0
+        self.mean_load_a: list[float] = [0.0] * n
         # timers[condition][wheel] [s], conditions in CONDITIONS order: plain floats.
         self._timers_s = [[0.0] * n for _ in CONDITIONS]
         # The latest estimate (every eval_every ticks), for the trip message and for tests.
@@ -417,9 +422,20 @@ class OverloadMonitor:
         self._calls += 1
         if self._filled >= self._ring_len and self._calls % self.eval_every == 0:
             self._estimate()
-            step, limit = dt * self.eval_every, c.load_current_limit_a
+            # The load averaged over time_s (the last `_load_n` estimates): a push is sustained,
+            # the servo's own ripple at a wall is not a reason to start counting again.
+            step, limit, n_avg = dt * self.eval_every, c.load_current_limit_a, self._load_n
+            slot = self._load_count % n_avg
+            self._load_count += 1
             for w, load in enumerate(self.load_a):
-                t = load_timers[w] = load_timers[w] + step if not load <= limit else 0.0
+                hist = self._load_hist[w]
+                # A broken estimate (NaN) counts as twice the limit: always above it, so a sensor
+                # broken for half of time_s trips, while one bad sample cannot.
+                hist[slot] = load if load == load else 2.0 * limit
+                if self._load_count < n_avg:
+                    continue
+                mean = self.mean_load_a[w] = sum(hist) / n_avg
+                t = load_timers[w] = n_avg * step if not mean <= limit else 0.0
                 due = due or (t >= trip_s and t > 0.0)
         if not due:
             return None
@@ -431,6 +447,7 @@ class OverloadMonitor:
         self._filled = 0
         self._model_samples = 0
         self._timers_s[2] = [0.0] * self.n
+        self._load_count = 0
 
     def _append(self, steps: int, currents: Sequence[float], speeds: Sequence[float]) -> None:
         """Extend the running sums by `steps` world steps ending at this drive state.
@@ -495,7 +512,7 @@ class OverloadMonitor:
                     # Loaded with the wheel not turning: a stall (blocked wheel, grippy floor).
                     turning = abs(self.speed_rad_s[w]) >= c.stall_speed_rad_s
                     reason = "load" if turning else "stall"
-                    value, limit = self.load_a[w], c.load_current_limit_a
+                    value, limit = self.mean_load_a[w], c.load_current_limit_a
                 self._trip = OverloadTrip(
                     wheel=self.wheel_names[w],
                     wheel_index=w,

@@ -328,15 +328,18 @@ def test_a_push_against_a_wall_at_full_duty_trips_within_half_a_second(
     # viscous friction b N w / k = 0.004 * 16.85 = 0.07 A is explained: load = F r_w / (eta N k)
     # = 52.3 * 0.05 / 0.9 = 2.91 A on w1 and w3. While the wheel spins up (~3 time constants,
     # 40 ms) its acceleration explains part of the current; the load then needs the 40 ms window
-    # and time_s: a trip ~0.3 s after contact, within 0.5 s. w1 comes first in a tie.
+    # and time_s: a trip ~0.2-0.3 s after contact, within 0.5 s. w1 comes first in a tie.
+    # The check averages the load over time_s: with 2.91 A that mean passes 1.5 A after at least
+    # time_s * 1.5 / 2.91 = 0.1 s of full load, so the trip comes 0.1 s + the spin-up and the
+    # window after contact at the earliest, and its value (the mean) lies between the two.
     ov = robot.overload
     contact, i_steady = _wall(robot, feed, drive, speed_m_s)
     assert i_steady == pytest.approx(2.97, abs=0.01)
     trip = feed.trip
     assert trip is not None and feed.trip_t is not None
     assert (trip.wheel, trip.reason) == ("w1", "load")
-    assert ov.time_s < feed.trip_t - contact <= 0.5
-    assert trip.value == pytest.approx(2.91, abs=0.05)
+    assert ov.time_s * ov.load_current_limit_a / 2.91 < feed.trip_t - contact <= 0.5
+    assert ov.load_current_limit_a < trip.value <= 2.91 + 0.05
     assert "load current" in trip.message and "not explained" in trip.message
 
 
@@ -413,21 +416,23 @@ def test_following_error_trips_after_time_s_not_before(robot: Robot) -> None:
 
 
 def test_an_interruption_restarts_the_timer(robot: Robot) -> None:
+    # The per-tick conditions count time_s without interruption (the load, by contrast, is
+    # averaged over time_s: the servo's ripple at a wall must not restart it).
     mon = OverloadMonitor.from_robot(robot)
     ok, still = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
-    hot = [0.0, 0.0, 5.5]  # above the 5 A motor protection on w3 (and unexplained)
+    far = [0.0, 0.0, robot.overload.following_error_limit_rad + 1.0]  # w3 behind its target
 
-    def feed_n(n: int, cur: list[float]) -> OverloadTrip | None:
+    def feed_n(n: int, err: list[float]) -> OverloadTrip | None:
         trip = None
         for _ in range(n):
-            trip = mon.update(DT, ok, cur, still)
+            trip = mon.update(DT, err, still, still)
         return trip
 
-    assert feed_n(150, hot) is None
-    assert feed_n(60, ok) is None  # 60 ms quiet: the current timer and the load window clear
-    assert feed_n(150, hot) is None  # 150 + 150 > 200 but not in a row
-    trip = feed_n(50, hot)  # 200 in a row now
-    assert trip is not None and (trip.wheel, trip.reason) == ("w3", "current")
+    assert feed_n(150, far) is None
+    assert feed_n(1, ok) is None  # one tick back within the limit
+    assert feed_n(150, far) is None  # 150 + 150 > 200 but not in a row
+    trip = feed_n(50, far)  # 200 in a row now
+    assert trip is not None and (trip.wheel, trip.reason) == ("w3", "following_error")
 
 
 def test_trip_is_latched_until_reset(robot: Robot) -> None:
@@ -461,8 +466,9 @@ def test_a_broken_current_sensor_counts_as_above_the_limit(robot: Robot) -> None
 
 
 def test_a_sample_of_nan_leaves_the_estimate_once_the_window_has_passed(robot: Robot) -> None:
-    # One NaN current on w1 at rest: its estimate is "above" until 2 window_s + 1 ticks later,
-    # then the history restarts and the load is 0 again (no trip: 41 ms < time_s).
+    # One NaN current on w1 at rest: its estimate is NaN until 2 window_s + 1 ticks later (4
+    # estimates), then the history restarts and the load is 0 again. In the mean over time_s (20
+    # estimates) a NaN counts as twice the limit: 4 * 3 A / 20 = 0.6 A < 1.5 A, no trip.
     mon = OverloadMonitor.from_robot(robot)
     still = [0.0, 0.0, 0.0]
     for _ in range(100):
