@@ -149,15 +149,15 @@ class MapWidget(Widget):
             self.refresh()
             self.repaints += len(rows)
             return len(rows)
-        changed = 0
-        for y, row in enumerate(rows):
-            if row != self._rows[y]:
-                self._rows[y] = row
-                self._strips[y] = self._strip(row, width)
-                self.refresh(Region(0, y, width, 1))
-                changed += 1
-        self.repaints += changed
-        return changed
+        changed = [y for y, row in enumerate(rows) if row != self._rows[y]]
+        for y in changed:
+            self._rows[y] = rows[y]
+            self._strips[y] = self._strip(rows[y], width)
+        if changed:  # one region from the first to the last changed row: Textual's compositor
+            # pays per region, so 30 one-row regions (a moving robot's beams) cost more than one
+            self.refresh(Region(0, changed[0], width, changed[-1] - changed[0] + 1))
+        self.repaints += len(changed)
+        return len(changed)
 
     def _strip(self, runs: tuple[tuple[str, str], ...], width: int) -> Strip:
         base = self.rich_style
