@@ -53,7 +53,8 @@ signals through every transient (a PID's step, a catch-up) and only the counts' 
 remains: under 2 counts / window_s^2 = 0.8 rad/s^2, 0.04 A through G, at 20 ms. A longer window
 lowers that with its square but delays a trip by twice its growth. The estimate is computed every
 `eval_every` ticks (the 10 ms kinematics period) from running sums that the 1 ms tick only
-extends; the load timer advances by that period.
+extends. A load trips when its mean over the last time_s of estimates exceeds the limit: a push
+is sustained, while the servo's ripple at a wall dips single estimates (docs/IPC1.md).
 
 Other conditions, per tick:
 * motor current |i| > current_limit_a (motor protection, near the amplifier's limit): at that

@@ -13,7 +13,8 @@ matrices:
   kg m^2; the amplifier: i = (u Vs - k N w) / R, so the duty that drives i is (R i + k N w) / Vs.
 * Encoders: floor(N angle / 2 pi * 2000) counts at the motor, 40000 per wheel turn.
 
-Default limits: load 1.5 A, motor current 5 A, following error 2 rad, each for time_s = 0.2 s;
+Default limits: load 1.5 A (averaged over time_s), motor current 5 A and following error 2 rad
+(each held for time_s = 0.2 s);
 the load estimate spans 2 window_s = 40 ms and is evaluated every 10 ms.
 """
 
