@@ -68,3 +68,20 @@ def test_free_ports_are_loopback_and_not_the_defaults():
     overrides = loopback_overrides()
     assert len(overrides) == 3
     assert all("tcp/127.0.0.1:" in o for o in overrides)
+
+
+def test_omnilab_up_starts_nothing_once_stopped(tmp_path):
+    """`omnilab up` starts its children after the console's first frame, from a worker: a
+    console quit before that must not leave children started after the final stop_all."""
+    import argparse
+
+    from omnilab.commands.up import Supervisor
+
+    args = argparse.Namespace(robot=None, overrides=[], world=None, timeout=20.0)
+    sup = Supervisor(args, tmp_path / "logs")
+    try:
+        sup.stop_all()
+        sup.start("world")
+        assert sup.group.children == {}
+    finally:
+        sup.group.close(timeout_s=3.0)  # a child started by mistake is stopped all the same

@@ -84,9 +84,12 @@ class Supervisor:
         self._lock = threading.Lock()
         self._last: dict[str, Any] = {}
         self._tails: dict[tuple[str, int], str] = {}  # log tail of an exited instance, read once
+        self._closed = False  # after stop_all nothing starts again (a late start_all, a restart)
 
     def start(self, name: str) -> None:
         with self._lock:
+            if self._closed:  # the console was quit before (or while) its children launched
+                return
             if name in self.group.children:
                 self.group.stop(name, timeout_s=3.0)
             self.group.start_omnilab(name, child_args(name, self.args))
@@ -130,6 +133,7 @@ class Supervisor:
 
     def stop_all(self) -> None:
         with self._lock:
+            self._closed = True
             self.group.close(timeout_s=3.0)
 
 
