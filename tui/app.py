@@ -406,8 +406,10 @@ class OmnilabConsole(App[int]):
             self._pending = True
             for panel in self._panels:
                 panel.dirty = True
-        if self._pending:
-            self._map.redraw()  # motion shows here: every tick, only the rows that changed
+        if self._pending and self._ticks % PANEL_TICKS == 0:
+            # On the panels' ticks, so that one compositor pass (~10-20 ms of CPU) paints both:
+            # a map on ticks of its own doubled the passes a second on a mission.
+            self._map.redraw()  # only the rows that changed
             self._pending = False
         for panel in self._panels:
             if panel.dirty and self._ticks % panel.every == 0:
