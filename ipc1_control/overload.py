@@ -189,7 +189,7 @@ class DriveModel:
 
 def _floats(values: Sequence[float] | np.ndarray) -> Sequence[float]:
     """Plain floats of a tick's per-wheel values (one call for an array; tuples as they are)."""
-    if isinstance(values, tuple | list):
+    if isinstance(values, (tuple, list)):
         return values
     if isinstance(values, np.ndarray):
         return values.tolist()
@@ -263,7 +263,7 @@ class OverloadMonitor:
         self._bad_until = [0] * n  # a non-finite sample is in the window until this sample
         self._calls = 0  # update() calls: the estimate runs every eval_every of them
         self._last_seq: int | None = None  # the drive state's seq of the newest sample
-        self._last_current = [0.0] * n  # its currents, for interpolating over missed states
+        self._last_current: Sequence[float] = [0.0] * n  # its currents (to interpolate over)
         self._pending_v = [0.0] * n  # voltages of the duties sent since the newest sample
         self._pending_n = 0
         # The last time_s of load estimates per wheel (one every eval_every calls).
@@ -383,7 +383,7 @@ class OverloadMonitor:
         if self._trip is not None:
             return self._trip
         c = self.config
-        err_timers, cur_timers, load_timers = self._timers_s
+        err_timers, cur_timers = self._timers_s[0], self._timers_s[1]
         dt = max(dt_s, 0.0)
         trip_s = c.time_s - _EPS_S
         due = False  # some timer reached time_s: find which below, in the tie-breaking order
@@ -393,12 +393,6 @@ class OverloadMonitor:
         errs = _floats(following_error_rad)
         currents = _floats(current_a)
         speeds = _floats(velocity_rad_s)
-        for w in range(self.n):
-            # `not (x <= limit)` is True for NaN: a broken measurement counts as above.
-            t = err_timers[w] = err_timers[w] + dt if not abs(errs[w]) <= err_limit else 0.0
-            due = due or (t >= trip_s and t > 0.0)
-            t = cur_timers[w] = cur_timers[w] + dt if not abs(currents[w]) <= cur_limit else 0.0
-            due = due or (t >= trip_s and t > 0.0)
         # The estimate's samples: world steps since the newest sample (1 without a seq).
         steps = 1
         if state_seq is not None:
@@ -408,6 +402,39 @@ class OverloadMonitor:
                 if steps > self._ring_len:  # a hold, a restarted world: start the history again
                     self._restart()
                     steps = 1
+        if steps == 1 and duty is not None and self._pending_n > 0:
+            # The usual tick, in one loop: a new state one world step on, duties sent (the
+            # same arithmetic as _append and the general path below).
+            model = self.model
+            vs, top, per_step = model.supply_voltage_v, model.max_duty, self.tick_s / self.sample_s
+            pending, inv_n = self._pending_v, 1.0 / self._pending_n
+            speed_sums, sensor_sums, volt_sums = self._sums
+            speed_rings, sensor_rings, volt_rings = self._rings
+            k = self._samples % self._ring_len
+            duties = _floats(duty)
+            for w in range(self.n):
+                cur = currents[w]
+                t = err_timers[w] = err_timers[w] + dt if not abs(errs[w]) <= err_limit else 0.0
+                due = due or (t >= trip_s and t > 0.0)
+                t = cur_timers[w] = cur_timers[w] + dt if not abs(cur) <= cur_limit else 0.0
+                due = due or (t >= trip_s and t > 0.0)
+                speed_rings[w][k] = speed_sums[w] = speed_sums[w] + speeds[w] * per_step
+                sensor_rings[w][k] = sensor_sums[w] = sensor_sums[w] + cur
+                volt_rings[w][k] = volt_sums[w] = volt_sums[w] + pending[w] * inv_n
+                u = duties[w]
+                pending[w] = (top if not u <= top else -top if u < -top else u) * vs
+            self._pending_n = 1
+            self._last_current = currents if isinstance(currents, tuple) else list(currents)
+            self._samples += 1
+            self._filled += 1
+            self._model_samples += 1
+            return self._evaluate(dt, due, following_error_rad, current_a)
+        for w in range(self.n):
+            # `not (x <= limit)` is True for NaN: a broken measurement counts as above.
+            t = err_timers[w] = err_timers[w] + dt if not abs(errs[w]) <= err_limit else 0.0
+            due = due or (t >= trip_s and t > 0.0)
+            t = cur_timers[w] = cur_timers[w] + dt if not abs(currents[w]) <= cur_limit else 0.0
+            due = due or (t >= trip_s and t > 0.0)
         if steps:
             self._append(steps, currents, speeds)
         if duty is None:
@@ -420,6 +447,19 @@ class OverloadMonitor:
                 # clamp(u, +-max_duty) Vs; NaN gives the saturated value (it cannot hide a load)
                 pending[w] += (top if not u <= top else -top if u < -top else u) * vs
             self._pending_n += 1
+        return self._evaluate(dt, due, following_error_rad, current_a)
+
+    def _evaluate(
+        self,
+        dt: float,
+        due: bool,
+        following_error_rad: Sequence[float] | np.ndarray,
+        current_a: Sequence[float] | np.ndarray,
+    ) -> OverloadTrip | None:
+        """Every eval_every calls the load estimate and its mean; then the trip, if one is due."""
+        c = self.config
+        load_timers = self._timers_s[2]
+        trip_s = c.time_s - _EPS_S
         self._calls += 1
         if self._filled >= self._ring_len and self._calls % self.eval_every == 0:
             self._estimate()
