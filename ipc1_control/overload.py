@@ -206,6 +206,27 @@ def _span_sum(ring: list[float], start: int, count: int) -> float:
     return sum(ring[start:]) + sum(ring[: end - n])
 
 
+def _mean_load(history: Sequence[tuple[float, float, float]]) -> float:
+    """Load of the mean currents over the history: both measurements must show it.
+
+    Broken (NaN) estimates are left out of the means; if they are half of the history or
+    more, that measurement counts as above any limit (NaN). A model absent throughout (no
+    duties) leaves the sensor alone."""
+
+    def mean(values: list[float]) -> float:
+        good = [v for v in values if v == v]
+        return sum(good) / len(good) if 2 * len(good) > len(values) else math.nan
+
+    sensor = mean([h[0] for h in history])
+    explained = mean([h[2] for h in history])
+    models = [h[1] for h in history]
+    sensor_load = load_current_a(sensor, explained)
+    if all(m != m for m in models):
+        return sensor_load
+    model_load = load_current_a(mean(models), explained)
+    return model_load if not sensor_load <= model_load else sensor_load
+
+
 def load_current_a(current_a: float, explained_a: float) -> float:
     """The part of |current| that the motion does not explain, in the motor's direction [A].
 
@@ -266,8 +287,12 @@ class OverloadMonitor:
         self._last_current: Sequence[float] = [0.0] * n  # its currents (to interpolate over)
         self._pending_v = [0.0] * n  # voltages of the duties sent since the newest sample
         self._pending_n = 0
-        # The last time_s of load estimates per wheel (one every eval_every calls).
-        self._load_hist = [[0.0] * self._load_n for _ in range(n)]
+        # The last time_s of estimates per wheel (one every eval_every calls): filtered sensor
+        # current, model current, explained current.
+        self._load_hist: list[list[tuple[float, float, float]]] = [
+            [(0.0, 0.0, 0.0)] * self._load_n for _ in range(n)
+        ]
+        self._last_estimate: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0)] * n
         self._load_count = 0
         self.mean_load_a: list[float] = [0.0] * n
         # timers[condition][wheel] [s], conditions in CONDITIONS order: plain floats.
@@ -344,9 +369,20 @@ class OverloadMonitor:
                 ring = volt_rings[w]
                 h_volt = (_span_sum(ring, k + b + 1, b) - _span_sum(ring, k + 1, b)) * scale
                 model.append((h_volt - emf * h_speed) / ohm)
+            else:
+                model.append(math.nan)
         explained = self.model.explained_current_a(accel, speed)
         self.speed_rad_s = speed
         bad = [self._samples < until for until in self._bad_until]
+        # The filtered currents themselves, for the mean over time_s (NaN: broken or absent).
+        self._last_estimate = [
+            (
+                math.nan if bad[w] else sensor[w],
+                math.nan if bad[w] or not with_model else model[w],
+                explained[w],
+            )
+            for w in range(self.n)
+        ]
         self.sensor_load_a = [
             math.nan if bad[w] else load_current_a(sensor[w], explained[w]) for w in range(self.n)
         ]
@@ -463,19 +499,19 @@ class OverloadMonitor:
         self._calls += 1
         if self._filled >= self._ring_len and self._calls % self.eval_every == 0:
             self._estimate()
-            # The load averaged over time_s (the last `_load_n` estimates): a push is sustained,
-            # the servo's own ripple at a wall is not a reason to start counting again.
+            # The load of the currents averaged over time_s (the last `_load_n` estimates): a
+            # push is sustained; the servo's ripple at a wall is no reason to start counting
+            # again, and averaging before taking the load keeps an oscillating explanation
+            # (a slipping wheel's speed ringing) from biasing it low.
             step, limit, n_avg = dt * self.eval_every, c.load_current_limit_a, self._load_n
             slot = self._load_count % n_avg
             self._load_count += 1
-            for w, load in enumerate(self.load_a):
+            for w, estimate in enumerate(self._last_estimate):
                 hist = self._load_hist[w]
-                # A broken estimate (NaN) counts as twice the limit: always above it, so a sensor
-                # broken for half of time_s trips, while one bad sample cannot.
-                hist[slot] = load if load == load else 2.0 * limit
+                hist[slot] = estimate
                 if self._load_count < n_avg:
                     continue
-                mean = self.mean_load_a[w] = sum(hist) / n_avg
+                mean = self.mean_load_a[w] = _mean_load(hist)
                 t = load_timers[w] = n_avg * step if not mean <= limit else 0.0
                 due = due or (t >= trip_s and t > 0.0)
         if not due:
