@@ -468,8 +468,8 @@ def test_a_broken_current_sensor_counts_as_above_the_limit(robot: Robot) -> None
 
 def test_a_sample_of_nan_leaves_the_estimate_once_the_window_has_passed(robot: Robot) -> None:
     # One NaN current on w1 at rest: its estimate is NaN until 2 window_s + 1 ticks later (4
-    # estimates), then the history restarts and the load is 0 again. In the mean over time_s (20
-    # estimates) a NaN counts as twice the limit: 4 * 3 A / 20 = 0.6 A < 1.5 A, no trip.
+    # estimates), then the history restarts and the load is 0 again. The mean over time_s (20
+    # estimates) leaves the 4 broken ones out (fewer than half): 0 A, no trip.
     mon = OverloadMonitor.from_robot(robot)
     still = [0.0, 0.0, 0.0]
     for _ in range(100):
