@@ -129,6 +129,19 @@ def machine_busy_cores(before: Sequence[int], after: Sequence[int]) -> float | N
     return (total - idle) / total * (os.cpu_count() or 1)
 
 
+def machine_steal_cores(before: Sequence[int], after: Sequence[int]) -> float | None:
+    """Cores the hypervisor took from this virtual machine between two /proc/stat reads
+    (field 8, steal): time the machine's vCPUs were not run at all, so no priority inside it
+    could keep a deadline then. On a shared host this, not the platform, bounds the tails."""
+    if len(before) < 8 or len(after) < 8:
+        return None
+    d = [b - a for a, b in zip(before, after, strict=False)]
+    total = sum(d[:8])
+    if total <= 0:
+        return None
+    return d[7] / total * (os.cpu_count() or 1)
+
+
 def read_threads(pid: int) -> dict[int, tuple[str, int]]:
     """{tid: (thread name, utime + stime ticks)} of every thread of `pid`; {} once it is gone."""
     out: dict[int, tuple[str, int]] = {}
@@ -666,6 +679,7 @@ def _measure(platform: _Platform, phase: str, busy: int, window_s: float) -> dic
     out["driver_error"] = driver.error
     out["load_average"] = {"start": list(load0), "end": list(load1)}
     out["machine_busy_cores"] = machine_busy_cores(machine0, machine1)
+    out["machine_steal_cores"] = machine_steal_cores(machine0, machine1)
     return out
 
 
@@ -804,6 +818,12 @@ def _figures(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
             busy_m = ph.get("machine_busy_cores")
             f[f"{pre}: whole machine busy"] = figure(
                 busy_m, "cores", None, f"of {os.cpu_count()}: everyone's, this platform included"
+            )
+            f[f"{pre}: taken by the hypervisor (steal)"] = figure(
+                ph.get("machine_steal_cores"),
+                "cores",
+                None,
+                "vCPUs not run at all: no priority keeps a deadline then",
             )
             if busy == 0:
                 for name, c in ph["cpu"].items():

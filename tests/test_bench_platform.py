@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from typing import Any
 
 import pytest
@@ -231,3 +232,15 @@ def test_dumps_keeps_the_data_and_puts_number_lists_on_one_line() -> None:
     text = dumps(data)
     assert json.loads(text) == data
     assert "[1, 2.5, null, -3e-05]" in text
+
+
+def test_steal_is_the_share_of_time_the_hypervisor_did_not_run_the_machine() -> None:
+    from bench.platform import machine_steal_cores
+
+    # user nice system idle iowait irq softirq steal, in ticks summed over all CPUs: of 200
+    # ticks, 30 were stolen, so 30 / 200 of every CPU (0.3 core of 2) was not run at all.
+    before = [1000, 0, 500, 4000, 10, 0, 5, 100]
+    after = [1100, 0, 550, 4020, 10, 0, 5, 130]
+    cpus = os.cpu_count() or 1
+    assert machine_steal_cores(before, after) == pytest.approx(30 / 200 * cpus)
+    assert machine_steal_cores(before[:5], after[:5]) is None  # an old kernel without steal
