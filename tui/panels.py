@@ -24,6 +24,9 @@ MODE_STYLE = {
 }
 
 
+HOSTS = ("world", "ipc2", "ipc1")  # the order `omnilab up` starts them in
+
+
 def _d(obj: Any, *path: str) -> Any:
     for p in path:
         if not isinstance(obj, dict):
@@ -164,7 +167,10 @@ def link_panel(state: ConsoleState, now_s: float) -> Text:
     else:
         t.append("-\n")
     t.append("Alive ", style="bold")
-    names = list(state.processes) or ["world", "ipc1", "ipc2"]
+    # Launch order, whether or not the supervisor has been polled yet: the line must not change
+    # its order when the first poll fills state.processes.
+    names = [n for n in HOSTS if n in state.processes or not state.processes]
+    names += [n for n in state.processes if n not in HOSTS]
     for name in names:
         alive = state.alive.get(name, False)
         proc = state.processes.get(name)
