@@ -39,18 +39,37 @@ from omnilab.runtime import Scheduler, Tick, WallClock, try_realtime
 REALTIME_PRIORITY = 50  # SCHED_FIFO of the servo tick thread (the world's is the same)
 
 
-class ZenohDriveBus:
+class _DriveCodec:
+    """What both drive-bus transports share: the command counter and encoding, and the state's
+    decoding, a bad payload counted and dropped (the last good state stays)."""
+
+    def __init__(self) -> None:
+        self._state: DriveState | None = None
+        self.bad_states = 0
+        self.seq = 0
+
+    def _command(self, duties: Sequence[float], t_s: float) -> bytes:
+        self.seq = (self.seq + 1) & 0xFFFFFFFF
+        return encode_drive_command(DriveCommand(self.seq, t_s, tuple(duties)))
+
+    def _decoded(self, raw: bytes) -> DriveState | None:
+        try:
+            self._state = decode_drive_state(raw)
+        except BusError:
+            self.bad_states += 1
+        return self._state
+
+
+class ZenohDriveBus(_DriveCodec):
     """`drive/cmd` out, `drive/state` in (decoded lazily at the servo tick, once per sample)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys):
+        super().__init__()
         self._pub = session.declare_publisher(
             keys.drive_cmd, express=True, congestion_control=zenoh.CongestionControl.DROP
         )
         self._raw: bytes | None = None
         self._decoded_from: bytes | None = None
-        self._state: DriveState | None = None
-        self.bad_states = 0
-        self.seq = 0
 
         def on_state(sample: zenoh.Sample) -> None:
             self._raw = sample.payload.to_bytes()  # the only work: store it
@@ -58,17 +77,13 @@ class ZenohDriveBus:
         self._sub = session.declare_subscriber(keys.drive_state, on_state)
 
     def send_duties(self, duties: Sequence[float], t_s: float) -> None:
-        self.seq = (self.seq + 1) & 0xFFFFFFFF
-        self._pub.put(encode_drive_command(DriveCommand(self.seq, t_s, tuple(duties))))
+        self._pub.put(self._command(duties, t_s))
 
     def latest_state(self) -> DriveState | None:
         raw = self._raw
         if raw is not None and raw is not self._decoded_from:
             self._decoded_from = raw
-            try:
-                self._state = decode_drive_state(raw)
-            except BusError:
-                self.bad_states += 1  # count and drop: the last good state stays
+            return self._decoded(raw)
         return self._state
 
     def close(self) -> None:
@@ -77,7 +92,7 @@ class ZenohDriveBus:
                 thing.undeclare()
 
 
-class ShmDriveBus:
+class ShmDriveBus(_DriveCodec):
     """The drive bus in shared memory (link/shm_bus.py): world and IPC-1 on one machine.
 
     Read and written by the servo task itself: no callback, no thread, no network. The segment
@@ -88,10 +103,8 @@ class ShmDriveBus:
     def __init__(self, robot: Robot):
         from link.shm_bus import ShmDriveUser, segment_path
 
+        super().__init__()
         self._user = ShmDriveUser(segment_path(robot.network))
-        self._state: DriveState | None = None
-        self.bad_states = 0
-        self.seq = 0
 
     @property
     def connected(self) -> bool:
@@ -102,17 +115,11 @@ class ShmDriveBus:
         return self._user.torn_reads
 
     def send_duties(self, duties: Sequence[float], t_s: float) -> None:
-        self.seq = (self.seq + 1) & 0xFFFFFFFF
-        self._user.send_command(encode_drive_command(DriveCommand(self.seq, t_s, tuple(duties))))
+        self._user.send_command(self._command(duties, t_s))
 
     def latest_state(self) -> DriveState | None:
         raw = self._user.latest_state()
-        if raw is not None:
-            try:
-                self._state = decode_drive_state(raw)
-            except BusError:
-                self.bad_states += 1  # count and drop: the last good state stays
-        return self._state
+        return self._state if raw is None else self._decoded(raw)
 
     def close(self) -> None:
         self._user.close()
