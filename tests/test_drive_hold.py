@@ -274,7 +274,10 @@ def test_a_mission_runs_on_the_zenoh_drive_bus(stack: Stack) -> None:
         assert {"t", "scheduler", "counters"} <= set(latest)
         start = stack.settle()
         t0 = time.monotonic()
-        assert stack.client.start_text("speed 0.3\nline by 0.5 0\n")["ok"]
+        # The 1 kHz Zenoh drive bus loads the machine (0.5 core): allow the reply 10 s.
+        stack.client.timeout_s = 10.0
+        reply = stack.client.start_text("speed 0.3\nline by 0.5 0\n")
+        assert reply["ok"], reply
         stack.wait_event("mission_done", 30.0, after_t=t0)
         end = stack.settle()
         # 0.5 m along the robot's x from where it stood (the empty room's start faces +x);
