@@ -26,7 +26,7 @@ import zenoh
 
 from link.keys import Keys
 
-DEFAULT_TIMEOUT_S = 2.0
+DEFAULT_TIMEOUT_S = 5.0  # a command is applied at the next tick; the rest is a loaded machine
 
 
 def sonar_fresh(report: dict[str, Any] | None, max_age_s: float = 0.5) -> bool:
