@@ -99,10 +99,11 @@ class Amplifier:
     max_duty: float = spec(0.95, min=0.05, max=1.0)  # saturation of |duty|
     watchdog_s: float = spec(0.05, min=0.002, max=10.0, unit="s")  # no command -> zero output
     # IPC-1's side of the same contract: no new drive state for this long -> hold (zero duties,
-    # targets frozen where the wheels are, mission paused). 20 ms is 20 world ticks, so one late
-    # or lost sample never trips it, and it is shorter than the world's watchdog (50 ms), so
-    # IPC-1 knows the bus is quiet before the amplifiers cut the motors.
-    drive_timeout_s: float = spec(0.02, min=0.001, max=10.0, unit="s")
+    # targets frozen where the wheels are, mission paused). 40 ms is 40 world ticks: longer than
+    # the 28-34 ms a world on a starved 2-core VM went quiet with nothing wrong (each a pause and
+    # a replan at 20 ms), shorter than the world's watchdog (50 ms), so IPC-1 still knows the
+    # bus is quiet before the amplifiers cut the motors.
+    drive_timeout_s: float = spec(0.04, min=0.001, max=10.0, unit="s")
 
     def check(self) -> None:
         if self.drive_timeout_s >= self.watchdog_s:

@@ -68,6 +68,13 @@ def events(rig: Rig, name: str) -> list[dict[str, Any]]:
     return [e for e in rig.c.events if e["event"] == name]
 
 
+@pytest.fixture
+def robot() -> Robot:
+    """The default robot with the 20 ms drive timeout the derivations here use (the shipped
+    default is 40 ms; the arithmetic is the same)."""
+    return load_robot(None, ["amplifier.drive_timeout_s=0.02"])
+
+
 def test_the_hold_starts_on_the_20th_tick_without_a_state(robot: Robot) -> None:
     rig, drive = quiet_rig(robot)
     rig.run(0.1)
