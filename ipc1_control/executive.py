@@ -123,6 +123,20 @@ class Refusal(Exception):
         super().__init__(reason)
 
 
+def catchup_ticks(robot: Robot) -> int:
+    """How many late ticks IPC-1's scheduler runs back to back before it gives them up.
+
+    As many as the drive timeout holds: after a stall shorter than that, every missed tick runs
+    and the plan is where the clock (and the world, which drove on with the last duties) is, so
+    the targets meet the wheels; after a longer one the servo holds and lands anyway (a state
+    more than drive_timeout_s of world time after the last), and ticks given up lose nothing.
+    With the scheduler's default of 20, a 20-40 ms stall left the plan that far behind the
+    wheels, and the loop braked them back past the tyres' grip.
+    """
+    a = robot.amplifier
+    return max(1, math.ceil(a.drive_timeout_s / robot.rates.servo_period_s - 1e-9))
+
+
 def _noop_publish(_: dict[str, Any]) -> None:
     return None
 
@@ -185,8 +199,16 @@ class Controller:
         # descheduled together and IPC-1 merely woke first.
         self.drive_timeout_s = robot.amplifier.drive_timeout_s
         self.drive_timeout_ticks = max(1, math.ceil(self.drive_timeout_s / self.servo_dt_s - 1e-9))
+        # A state that comes more than drive_timeout_s of WORLD time after the last one used (as
+        # many world steps missed as the hold counts ticks) is a spell
+        # without measurements as well: IPC-1 itself was away (descheduled) while the world ran
+        # on. Both kinds hold, and a hold ends on two fresh states, whose world times give the
+        # wheel speeds the servo lands from (ServoLoop.land).
         self.drive_lost = False
         self.drive_losses = 0
+        self._state_world_t: float | None = None  # world time of the newest state used [s]
+        self._states_in_hold = 0  # fresh states since the hold began (two end it)
+        self._landing_from_rad_s: tuple[float, ...] = (0.0,) * self.n
         self._now: Callable[[], float] | None = None  # the scheduler's clock, once installed
         self._last_state_t = 0.0  # clock time of the newest drive state [s]
         self._lost_since = 0.0  # the newest state before the current (or last) hold [s]
@@ -278,29 +300,55 @@ class Controller:
         """One tick of the servo: measure, odometer, subdivide, inverse kinematics, PID, out."""
         state = self.drive.latest_state()
         now = tick.t if self._now is None else self._now()
+        away = False  # this state follows the last one used after a long world-time gap
         if state is not None and state.seq != self._state_seq and len(state.counts) == self.n:
+            last_t, last_counts = self._state_world_t, self._last_counts
+            gap_s = math.inf if last_t is None else state.t - last_t
+            if last_counts is not None and gap_s > self.drive_timeout_s + 1e-9:
+                away = True
+                if not self.drive_lost:
+                    self._lost_since = self._last_state_t
+            elif self.drive_lost and last_counts is not None:
+                # Wheel speeds over one world step or a few: what the landing starts from.
+                k = self.servo.rad_per_count
+                self._landing_from_rad_s = (
+                    tuple(
+                        [
+                            (c - c0) * k / gap_s
+                            for c, c0 in zip(state.counts, last_counts, strict=True)
+                        ]
+                    )
+                    if gap_s > 0
+                    else (0.0,) * self.n  # a restarted world: its clock began again
+                )
             self._last_counts = state.counts
             self._current = state.currents_a
             self._state_seq = state.seq
+            self._state_world_t = state.t
             self.drive_states += 1
             self.stale_drive_ticks = 0
             self._last_state_t = now
+            self._states_in_hold = min(self._states_in_hold + 1, 2)
         else:
             self.stale_drive_ticks += 1  # the last counts again: no motion measured this tick
         if self._last_counts is None:  # no world yet: nothing to close the loop on
             self.drive.send_duties(self._zero_duty, tick.t)
             return
-        resync = False
-        if (
+        back = False
+        if away or (
             self.stale_drive_ticks >= self.drive_timeout_ticks
             and now - self._last_state_t >= self.drive_timeout_s - 1e-9
         ):
             if not self.drive_lost:
-                self._drive_lost(tick.t)
+                self._drive_lost(tick.t, "ipc1 late" if away else "no state")
+            self._states_in_hold = 1 if away else 0  # a late state is the first of the two
             self.servo.disable()  # every tick: a reset during the hold must not close the loop
         elif self.drive_lost:
-            self._drive_back(tick.t)
-            resync = True  # this tick still disabled: targets and controllers on fresh counts
+            if self._states_in_hold >= 2:
+                self._drive_back(tick.t)
+                back = True  # this tick still disabled: the servo lands on fresh counts
+            else:
+                self.servo.disable()
         out = self.servo.tick(self._last_counts, self.system.displacement)
         self.drive.send_duties(out.duties, tick.t)
         if self.servo.enabled:
@@ -315,21 +363,42 @@ class Controller:
             if trip is not None:
                 self.trigger_estop(tick.t, trip.message, wheel=trip.wheel, reason=trip.reason)
         self._sys.set_pose(out.pose)
-        if resync:
+        if back:
             if self.system.mode is not Mode.ESTOP:
-                self.servo.enable()  # targets = the fresh measurement, controllers reset
-        elif tick.index % self._velocity_every == 0:
-            # (not on the resync tick: its increment spans the whole gap, not one tick)
+                # Targets at the fresh measurement, moving at the measured wheel speeds, ramped
+                # to rest: no braking past the tyres' grip (ServoLoop.land).
+                self.servo.land(self._landing_from_rad_s, self.landing_time_s())
+        elif tick.index % self._velocity_every == 0 and self._states_in_hold > 1:
+            # (not across a hold: that increment spans the whole gap, not one tick)
             self._sys.set_velocity(out.twist)
         # Built when read (report, recorder, mission: every 10 ms at most), not every tick.
         self._sys.set_wheels_lazy(partial(out.wheel_state, tick.t, self._current))
 
+    def landing_time_s(self) -> float:
+        """How long the landing takes: the measured body twist to rest within the robot's
+        hardest braking (limits.max_accel_m_s2, max_turn_accel), which the tyres' grip allows."""
+        tw = self.kinematics.forward(self._landing_from_rad_s)  # type: ignore[arg-type]
+        lim = self.robot.limits
+        return max(
+            math.hypot(tw.vx_m_s, tw.vy_m_s) / lim.max_accel_m_s2,
+            abs(tw.omega_rad_s) / lim.max_turn_accel_rad_s2,
+        )
+
+    @property
+    def landing(self) -> bool:
+        """The servo is bringing the wheels to rest after a hold (nothing else drives them)."""
+        return self.servo.landing
+
     # -- quiet drive bus ------------------------------------------------------------------------
-    def _drive_lost(self, t_s: float) -> None:
-        """No drive state for drive_timeout_s: hold (zero duties, jog halted), say so."""
+    def _drive_lost(self, t_s: float, why: str) -> None:
+        """No drive state used for drive_timeout_s: hold (zero duties, jog halted), say so.
+
+        `why`: "no state" (the bus was quiet) or "ipc1 late" (IPC-1 was away, the world ran on).
+        """
         self.drive_lost = True
         self.drive_losses += 1
-        self._lost_since = self._last_state_t
+        if why != "ipc1 late":  # (a late state: the spell began at the state before it)
+            self._lost_since = self._last_state_t
         self._mode_after_loss = (self.system.mode, self.system.mode_reason)
         self.jog.halt()
         if self.system.mode is not Mode.ESTOP:
@@ -338,7 +407,8 @@ class Controller:
         self.emit(
             "drive_lost",
             t_s,
-            since=self._last_state_t,
+            why=why,
+            since=self._lost_since,
             ticks=self.stale_drive_ticks,
             timeout_s=self.drive_timeout_s,
         )
@@ -350,7 +420,13 @@ class Controller:
         if self.system.mode is not Mode.ESTOP:
             self._sys.set_mode(mode, reason)
         quiet_s = self._last_state_t - self._lost_since  # clock time between the two states
-        self.emit("drive_back", t_s, quiet_s=quiet_s, since=self._lost_since)
+        self.emit(
+            "drive_back",
+            t_s,
+            quiet_s=quiet_s,
+            since=self._lost_since,
+            wheel_speeds_rad_s=list(self._landing_from_rad_s),
+        )
 
     # -- e-stop and reset -----------------------------------------------------------------------
     def trigger_estop(self, t_s: float, message: str, *, wheel: str = "", reason: str = "") -> None:
@@ -398,6 +474,7 @@ class Controller:
         c = self._commanded
         return (
             bool(c.vx_m_s or c.vy_m_s or c.omega_rad_s or not self.jog.at_rest)
+            or self.servo.landing
             or self.mission.running
         )
 
@@ -536,6 +613,7 @@ class Controller:
         executive["drive_states"] = self.drive_states
         executive["drive_lost"] = self.drive_lost
         executive["drive_losses"] = self.drive_losses
+        executive["landing"] = self.servo.landing
         prog = self.planning.progress
         return {
             "t": t_s,

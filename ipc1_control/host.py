@@ -27,7 +27,7 @@ from typing import IO, Any
 import zenoh
 
 from ipc1_control.commands import CommandError, parse_command, refusal
-from ipc1_control.executive import PRIO_SENSOR, Controller, Recorder
+from ipc1_control.executive import PRIO_SENSOR, Controller, Recorder, catchup_ticks
 from link.bus import BusError, DriveCommand, DriveState, decode_drive_state, encode_drive_command
 from link.endpoint import SerialEndpoint
 from link.keys import Keys
@@ -154,6 +154,7 @@ def run_ipc1(
     sched = Scheduler(
         clock,
         robot.rates.servo_period_s,
+        max_catchup_ticks=catchup_ticks(robot),
         on_error=lambda name, exc: say(f"task {name} failed: {type(exc).__name__}: {exc}"),
     )
 

@@ -160,6 +160,8 @@ class MissionRunner:
         self._in_position_since: float | None = None
         self._operator_hold = False
         self._cause_before_loss: PauseCause | None = None  # a pause the drive hold covered
+        self._losses_seen = controller.drive_losses  # the executive's hold count, last step
+        self._held = False  # this step: a drive hold is on, landing, or was since the last step
         self._ack: tuple[bool, str] | None = None
         self.enabled_mask = (1 << len(self.robot.sonar.transducer)) - 1
         self.replans = 0
@@ -260,6 +262,7 @@ class MissionRunner:
 
     # -- the step -------------------------------------------------------------------------------
     def step(self, t_s: float) -> None:
+        self._held = self._drive_held()
         self._step_jog(t_s)
         phase = self.phase
         if phase is Phase.RUNNING:
@@ -306,8 +309,9 @@ class MissionRunner:
         plan = self._plan
         if plan is None:
             return
-        if self.c.drive_lost:
-            # Nothing is measured: a moving plan pauses, a settling one waits (its timers too).
+        if self._held:
+            # Nothing is measured, or the wheels are landing from a hold: a moving plan pauses,
+            # a settling one waits (its timers too).
             self._settle_since = None
             self._in_position_since = None
             if not self._plan_finished():
@@ -348,10 +352,20 @@ class MissionRunner:
             if blocked is not None:
                 self._stop(t_s, blocked)
 
+    def _drive_held(self) -> bool:
+        """A drive hold is on, landing, or began and ended since the last step.
+
+        A hold can be over within one mission period (IPC-1 away for 50 ms, two fresh states),
+        and the plan it interrupted must not carry on from where the wheels no longer are.
+        """
+        losses = self.c.drive_losses
+        seen, self._losses_seen = self._losses_seen, losses
+        return self.c.drive_lost or self.c.landing or losses != seen
+
     def _step_paused(self, t_s: float) -> None:
         if self.cause in (PauseCause.OPERATOR, PauseCause.TASK):
             return
-        if self.c.drive_lost:
+        if self._held:
             self._clear_since = None
             if self.cause is not PauseCause.DRIVE_LOST:
                 # Paused for the way ahead already: that pause's own wait applies once back.

@@ -19,6 +19,13 @@ Design
   send a bad number to the amplifier.
 * Disabled (e-stop, before start): duties are 0, targets follow the measured angles and the
   controllers are reset every tick, so enabling again causes no jump and no wound-up integral.
+* Landing (`land`): the return from a spell without measurements (IPC-1's drive hold). The
+  wheels may be turning when the loop closes again (a world that froze mid-motion keeps its
+  speed), and targets that stand still would brake them at the amplifier's full current, past
+  the tyres' grip: the body skids on, further than the encoders see. Instead the targets start at
+  the measured wheel speeds and ramp them to rest together (one scale for all wheels, so the body
+  keeps its direction) over the given time; period displacements are discarded until the
+  wheels are at rest.
 * Pure: no clock, no Zenoh; `tick()` is given the counts and the displacement, and returns a
   `ServoOutput` the executive copies into the system base and onto `drive/cmd`.
 * Cost: the tick runs every millisecond, so its per-wheel state and its output are tuples of
@@ -161,6 +168,9 @@ class ServoLoop:
         self._ticks_left = 0
         self._period: int | None = None
         self.enabled = True
+        self._landing_v: tuple[float, ...] | None = None  # wheel speeds the landing starts at
+        self._landing_n = 0  # ticks of the landing ramp
+        self._landing_j = 0  # ticks of it done
         self.periods_cut_short = 0  # a new period arrived before the last one was fully output
         self.bad_inputs = 0  # ticks with non-finite counts or a bad displacement (dropped)
 
@@ -190,6 +200,7 @@ class ServoLoop:
         """Zero duties from the next tick on (e-stop); targets then track the measurement."""
         self.enabled = False
         self._ticks_left = 0
+        self._landing_v = None
 
     def enable(self) -> None:
         """Resume closed-loop control from where the wheels are now (after reset)."""
@@ -198,6 +209,28 @@ class ServoLoop:
             self._targets = self._previous
             for c, q in zip(self.controllers, self._previous, strict=True):
                 c.reset(q)
+
+    def land(self, velocities_rad_s: Sequence[float], ramp_s: float) -> None:
+        """Enable at the measured angles with targets moving at `velocities_rad_s` [rad/s],
+        all slowed together to rest over `ramp_s` [s] (the caller derives it from the body's
+        deceleration limits).
+
+        Tick j (0-based) of the n = ceil(ramp_s / tick_s) tick ramp moves the targets by
+        v (n - 1 - j) / n * tick_s: the speed drops by v / n per tick and the last is at rest.
+        """
+        if len(velocities_rad_s) != self.n or not ramp_s >= 0:
+            raise ValueError(f"landing needs {self.n} wheel speeds and a ramp time >= 0")
+        self.enable()
+        v = tuple(float(w) if math.isfinite(w) else 0.0 for w in velocities_rad_s)
+        n = math.ceil(ramp_s / self.tick_s - 1e-9) if any(v) else 0
+        self._landing_v = v if n > 0 else None
+        self._landing_n = n
+        self._landing_j = 0
+
+    @property
+    def landing(self) -> bool:
+        """A landing ramp is running (period displacements are discarded meanwhile)."""
+        return self._landing_v is not None
 
     @property
     def targets_rad(self) -> np.ndarray:
@@ -257,7 +290,20 @@ class ServoLoop:
         if displacement.period != self._period:
             self._start_period(displacement)
         step = self._step
-        if self.enabled and self._ticks_left > 0:
+        landing = self._landing_v
+        if landing is not None and self.enabled:
+            self._ticks_left = 0  # what kinematics delivers meanwhile is discarded
+            j, n = self._landing_j, self._landing_n
+            scale = (n - 1 - j) / n
+            target_velocity = tuple([w * scale for w in landing])
+            dt_s = self.tick_s
+            self._targets = tuple(
+                [q + w * dt_s for q, w in zip(self._targets, target_velocity, strict=True)]
+            )
+            self._landing_j = j + 1
+            if j + 1 >= n:
+                self._landing_v = None
+        elif self.enabled and self._ticks_left > 0:
             self._targets = tuple([q + dq for q, dq in zip(self._targets, step, strict=True)])
             self._ticks_left -= 1
             target_velocity = tuple([dq / self.tick_s for dq in step])

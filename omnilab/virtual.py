@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from ipc1_control.commands import CommandError, parse_command
-from ipc1_control.executive import PRIO_SENSOR, Controller
+from ipc1_control.executive import PRIO_SENSOR, Controller, catchup_ticks
 from ipc1_control.tasks.mission import Mission
 from ipc2_sonar.core import DirectPinger, SonarCore
 from link.bus import DriveCommand, DriveState
@@ -273,6 +273,7 @@ class VirtualRun:
         self.ipc1_sched = Scheduler(
             clock,
             robot.rates.servo_period_s,
+            max_catchup_ticks=catchup_ticks(robot),
             timer=timer,
             on_error=lambda name, exc: self.task_errors.append(
                 f"task {name} failed: {type(exc).__name__}: {exc}"

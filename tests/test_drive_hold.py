@@ -156,9 +156,11 @@ def test_hold_then_back_resyncs_to_where_a_push_moved_the_wheels(robot: Robot) -
     assert x_push > 0.01  # the push moved it (0.2 m/s, braked by the shorted motors)
 
     drive.quiet = False
-    rig.step()  # the back tick: fresh counts, still no closed loop
+    rig.step()  # one fresh state: the wheels' speed needs two, the hold goes on
+    assert rig.c.drive_lost and drive.duties[-1] == (0.0, 0.0, 0.0)
+    rig.step()  # the back tick: the second fresh state, still no closed loop
     (back,) = events(rig, "drive_back")
-    assert back["quiet_s"] == pytest.approx(0.025 + 0.3, abs=2e-3)
+    assert back["quiet_s"] == pytest.approx(0.025 + 0.3 + 0.001, abs=2e-3)
     assert drive.duties[-1] == (0.0, 0.0, 0.0)
     wheels = rig.c.system.wheels
     # The targets are where the wheels are now, not where they were when the bus went quiet.
@@ -203,6 +205,84 @@ def test_a_mission_pauses_on_a_quiet_bus_and_replans_from_the_measured_pose(robo
     # counted the coasting during the gap (one straight increment, exact on a line).
     x, y, _ = rig.truth_xy()
     assert math.hypot(x - 1.0, y) < 0.01
+
+
+def _cruise(robot: Robot) -> tuple[Rig, QuietDrive]:
+    """A 1 m line at 0.3 m/s (accel 0.5: at cruise after 0.6 s), well into the cruise."""
+    rig, drive = quiet_rig(robot, sonar_period_s=0.05)  # the empty room: clear ahead
+    rig.run(0.1)
+    rig.start("speed 0.3\naccel 0.5\nline by 1 0\n")
+    assert rig.run(5.0, lambda: rig.plant.truth().vx > 0.29)
+    return rig, drive
+
+
+def _world_frozen(rig: Rig, drive: QuietDrive, ms: int) -> None:
+    """The world process stopped (SIGSTOP, a starved machine): IPC-1 ticks on, the physics does
+    not advance and no state comes; the robot keeps its speed in world time."""
+    drive.quiet = True
+    for _ in range(ms):
+        rig.sched.step()
+    drive.quiet = False
+
+
+def _ipc1_away(rig: Rig, ms: int) -> None:
+    """IPC-1 descheduled: the world runs on with the last duties (its 50 ms watchdog not
+    reached), then IPC-1's scheduler finds itself late (catch-up or resync, as on a real clock)."""
+    for _ in range(ms):
+        rig.plant.step(rig.dt)
+        rig.seq += 1
+        rig.drive.state = rig.plant.drive_state(rig.seq, rig.seq, False)
+    rig.clock.advance(ms * rig.dt)
+
+
+def _peak_decel_m_s2(rig: Rig, seconds: float) -> float:
+    """Run; the hardest braking of the body by ground truth, over 5 ms (1 ms is noise)."""
+    speeds = []
+    for _ in range(round(seconds / rig.dt)):
+        rig.step()
+        speeds.append(rig.plant.truth().vx)
+    return max((a - b) / 0.005 for a, b in zip(speeds[:-5], speeds[5:], strict=True))
+
+
+@pytest.mark.parametrize("spell", ["world frozen", "ipc1 away"])
+def test_a_hold_at_cruise_lands_within_the_braking_limit_and_ends_on_target(
+    robot: Robot, spell: str
+) -> None:
+    # 30 ms beyond the 20 ms timeout at 0.3 m/s. Targets standing still on the fresh counts
+    # (what the servo did before landing) braked at the amplifier's 6 A, 108 N at each rim
+    # against 52 N of grip: ~4.5 m/s^2 with the tyres slipping, the odometer short of the truth
+    # by what the body slid (2-12 cm over a starved run). Landing ramps the measured speed to
+    # rest at the robot's hardest braking, limits.max_accel_m_s2 = 1 m/s^2 on average; the PID
+    # lags the first milliseconds of the ramp, so allow 2 m/s^2 peak, still far from the
+    # tyres' mu g = 7.8 m/s^2, where slip begins.
+    rig, drive = _cruise(robot)
+    if spell == "world frozen":
+        _world_frozen(rig, drive, 50)
+    else:
+        _ipc1_away(rig, 50)
+    assert _peak_decel_m_s2(rig, 0.5) < 2.0
+    (lost,) = events(rig, "drive_lost")
+    assert lost["why"] == ("no state" if spell == "world frozen" else "ipc1 late")
+    (back,) = events(rig, "drive_back")
+    # It landed from the speed it had: 0.3 m/s along x is 0.3 cos(30) / 0.05 = 5.2 rad/s on
+    # the wheels at 60 and 300 deg, none on the one at 180 deg (it rolls on its rollers).
+    speeds = sorted(abs(w) for w in back["wheel_speeds_rad_s"])
+    assert speeds[0] < 0.3 and speeds[1] == pytest.approx(5.2, abs=0.4)
+    assert rig.run(10.0, rig.mission_over) and rig.c.mission.phase.value == "done"
+    assert [e["why"] for e in events(rig, "resume")] == ["drive back"]
+    assert not events(rig, "estop")
+    # No slip: the odometer and the truth agree, and the robot ends at the goal (1, 0).
+    x, y, _ = rig.truth_xy()
+    pose = rig.c.system.pose
+    assert math.hypot(x - pose.x_m, y - pose.y_m) < 0.002
+    assert math.hypot(x - 1.0, y) < 0.005
+
+
+def test_ipc1_away_shorter_than_the_timeout_is_no_hold(robot: Robot) -> None:
+    rig, _ = _cruise(robot)
+    _ipc1_away(rig, 19)  # 20 world steps between two states used: 19 missed, under 20
+    rig.run(0.1)
+    assert not events(rig, "drive_lost")
 
 
 def test_an_estop_stays_latched_across_a_quiet_bus(robot: Robot) -> None:

@@ -596,7 +596,7 @@ def _bunched_states(every: int) -> Callable[[Rig], None]:
     [
         "on time",
         "20 ms late every 100 ms",
-        "45 ms late every 200 ms",
+        "35 ms late every 200 ms",
         "states in 10 ms bunches",
         "states in 15 ms bunches",
     ],
@@ -607,10 +607,12 @@ def test_full_speed_jog_with_abrupt_reversals_never_trips(robot: Robot, how: str
     # plus 40 ms at a time; the loop that bunched states make ring leaves its sampled current
     # biased, but not the model's current from the duties (docs/IPC1.md). None is a push.
     # (The old check, current above 2.2 A for 0.2 s, tripped in both bunched cases.)
+    # 35 ms is the longest stall under the 40 ms drive timeout; a longer one is a drive hold
+    # (tests/test_drive_hold.py), which halts the jog.
     steps = {
         "on time": Rig.step,
         "20 ms late every 100 ms": _late_ticks(100, 20),
-        "45 ms late every 200 ms": _late_ticks(200, 45),
+        "35 ms late every 200 ms": _late_ticks(200, 35),
         "states in 10 ms bunches": _bunched_states(10),
         "states in 15 ms bunches": _bunched_states(15),
     }
