@@ -17,10 +17,12 @@ Each step (the `mission` task of the executive, after kinematics in the same tic
   data is back (same hold); for an operator pause, until resume. Then the rest of the interrupted
   plan is replanned from the odometer pose with `plan.replan(pose, limits, k=periods done)`, as the
   paper does, and the mission carries on.
-* a quiet drive bus (the executive's hold, `Controller.drive_lost`) pauses a moving plan the same
-  way ("drive bus lost"): nothing advances while the wheels are not measured; when states come
-  back the rest is replanned from the measured pose at once (no hold time: the drive bus tells
-  nothing about the way ahead, the obstacle check still runs on the resumed motion).
+* a drive hold (the executive's, `Controller.drive_lost`: a quiet bus or IPC-1 away) pauses a
+  moving plan the same way ("drive bus lost"): nothing advances while the wheels are not measured,
+  nor while the servo lands them from the speed they had (`Controller.landing`); at rest the rest
+  is replanned from the measured pose at once (no hold time: the drive bus tells nothing about
+  the way ahead, the obstacle check still runs on the resumed motion). A hold that began and
+  ended between two steps is noticed by the executive's hold count.
 """
 
 from __future__ import annotations
