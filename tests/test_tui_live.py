@@ -216,7 +216,15 @@ def test_teach_then_replay_revisits_the_point(system: System, tmp_path: Path) ->
                 await tap(pilot, "m")
                 await until(pilot, lambda: isinstance(app.screen, TaskPicker), 5.0, "picker")
                 await tap(pilot, "enter")  # the only file: replay.task
-                await until(pilot, lambda: mode(app) == "mission", 5.0, "mission started")
+
+                def replayed() -> bool:
+                    # Seen running, or done already: on a loaded machine the 200 ms reports can
+                    # reach the console late enough to miss a 2 s mission's "mission" mode.
+                    # (no mission ran before this one in this test)
+                    done = any("mission_done" in e for e in app.state.events)
+                    return mode(app) == "mission" or done
+
+                await until(pilot, replayed, 10.0, "mission started")
                 await until(pilot, lambda: mode(app) == "idle", 15.0, "mission done")
                 back = truth_xy(app)
                 odo = app.state.odo_pose()
