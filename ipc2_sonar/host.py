@@ -24,6 +24,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from types import FrameType
 from typing import IO, Any
 
@@ -121,11 +122,11 @@ class ZenohPinger:
 
 
 def wait_for_world(
-    session: zenoh.Session, keys: Keys, timeout_s: float, stop: threading.Event
+    session: zenoh.Session, keys: Keys, timeout_s: float, stopped: Callable[[], bool]
 ) -> bool:
-    """Whether the world's liveliness token shows up within `timeout_s`."""
+    """Whether the world's liveliness token shows up within `timeout_s` (or until `stopped`)."""
     deadline = time.monotonic() + timeout_s
-    while not stop.is_set():
+    while not stopped():
         left = deadline - time.monotonic()
         if left <= 0:
             return False
@@ -135,7 +136,7 @@ def wait_for_world(
                     return True
         except zenoh.ZError:
             pass
-        stop.wait(min(0.1, max(0.0, deadline - time.monotonic())))
+        time.sleep(min(0.1, max(0.0, deadline - time.monotonic())))
     return False
 
 
@@ -157,11 +158,11 @@ def run_ipc2(
         print(f"[ipc2] {text}", file=stream, flush=True)
 
     keys = Keys.of(robot.network)
-    stop_event = threading.Event()
+    stopping = [False]  # a plain flag: a signal handler must take no lock (Scheduler.stop)
     sched_box: list[Scheduler] = []
 
     def on_signal(_sig: int, _frame: FrameType | None) -> None:
-        stop_event.set()
+        stopping[0] = True
         for s in sched_box:
             s.stop()
 
@@ -171,8 +172,8 @@ def run_ipc2(
     closers: list[Any] = []
     try:
         say(f"waiting up to {world_timeout_s:g} s for the world on {robot.network.world}")
-        if not wait_for_world(session, keys, world_timeout_s, stop_event):
-            if stop_event.is_set():
+        if not wait_for_world(session, keys, world_timeout_s, lambda: stopping[0]):
+            if stopping[0]:
                 say("stopped before the world appeared")
                 return {"stopped": True}
             raise WorldUnreachable(
@@ -183,7 +184,7 @@ def run_ipc2(
         clock = WallClock(spin_s=0.0)
         sched = Scheduler(clock, robot.rates.servo_period_s, sparse=True)
         sched_box.append(sched)
-        if stop_event.is_set():
+        if stopping[0]:
             sched.stop()
         wire = ZenohWire(session, keys, "ipc2")  # declares the liveliness token alive/ipc2
         closers.append(wire)

@@ -259,7 +259,9 @@ class Scheduler:
         self._tasks: list[_Task] = []
         self._tick = 0
         self._start: float | None = None
-        self._stop = threading.Event()
+        # A plain flag, not an Event: `stop` is called from signal handlers (see there).
+        self._stop_asked = False
+        self._run_thread: int | None = None  # threading.get_ident() of the thread in run()
 
     # -- registration -------------------------------------------------------------------------
     def add_periodic(
@@ -432,6 +434,7 @@ class Scheduler:
         SCHED_FIFO for the run (`realtime_thread`) and gives it back at the end.
         """
         restore = None
+        self._run_thread = threading.get_ident()
         if realtime_priority is not None:
             restore, self.stats.realtime = enter_realtime(realtime_priority)
         try:
@@ -440,7 +443,7 @@ class Scheduler:
             end_index = (
                 None if duration_s is None else first + math.ceil(duration_s / self.tick_s - 1e-9)
             )
-            while not self._stop.is_set():
+            while not self._stop_asked:
                 if max_ticks is not None and self._tick - first >= max_ticks:
                     break
                 if end is not None and self.deadline(self._tick) >= end - 1e-12:
@@ -453,14 +456,23 @@ class Scheduler:
                 restore()
 
     def stop(self) -> None:
-        """Ask `run` to return after the current tick (safe from any thread or signal)."""
-        self._stop.set()
-        if self._waker is not None:
+        """Ask `run` to return after the current tick: safe from any thread and from a signal
+        handler.
+
+        Python runs a signal handler on the main thread between two bytecodes, which may be
+        inside the sparse sleep's `Event.wait` on the same thread while it holds the event's
+        lock: an `Event.set` there waits for that lock forever (`omnilab up --no-console` hung
+        so on SIGTERM). So the request is a plain flag, and only another thread rings the waker
+        to end a sparse sleep at once; the loop's own thread (a task, or a signal on the main
+        thread) is awake already, or wakes at its next due tick (at most a second).
+        """
+        self._stop_asked = True
+        if self._waker is not None and threading.get_ident() != self._run_thread:
             self._waker.set()
 
     @property
     def stopping(self) -> bool:
-        return self._stop.is_set()
+        return self._stop_asked
 
 
 # -- real-time scheduling of the tick thread ------------------------------------------------------

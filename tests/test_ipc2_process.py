@@ -208,3 +208,26 @@ def test_ipc2_exits_with_code_3_when_the_world_is_not_there(
     assert wait_for(lambda: not ipc2.alive(), timeout_s=15.0), ipc2.tail()
     assert ipc2.popen.returncode == 3, ipc2.tail()
     assert "not reachable within 1 s" in ipc2.tail()
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("when", ["waiting for the world", "running"])
+def test_ipc2_stops_on_sigterm_at_once(
+    processes: ProcessGroup, net_overrides: list[str], when: str
+) -> None:
+    # SIGTERM is how the launcher, `omnilab up` and a service manager stop it; its handler
+    # takes no lock (Scheduler.stop: an Event set from a handler on the thread that waits on
+    # it can block forever, as `omnilab up` did), so the process must end by itself, cleanly.
+    sets = [a for o in net_overrides for a in ("--set", o)]
+    if when == "running":
+        processes.start_omnilab("sim", ["sim", *sets])
+    ipc2 = processes.start_omnilab("ipc2", ["ipc2", "--world-timeout", "30", *sets])
+    ready = "robot '" if when == "running" else "waiting up to"
+    assert wait_for(lambda: ready in ipc2.tail(), timeout_s=30.0), ipc2.tail()
+    processes.signal("ipc2", signal.SIGTERM)
+    # A second at most: the sparse sleep ends at its next due tick (~30 ms), the world wait
+    # polls every 0.1 s.
+    assert wait_for(lambda: not ipc2.alive(), timeout_s=5.0), ipc2.tail()
+    assert ipc2.popen.returncode == 0, ipc2.tail()
+    assert "stopped" in ipc2.tail(), ipc2.tail()

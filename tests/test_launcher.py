@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import sys
 import time
+
+import pytest
 
 from omnilab.launcher import ProcessGroup, free_port, loopback_overrides, wait_for
 
@@ -85,3 +88,26 @@ def test_omnilab_up_starts_nothing_once_stopped(tmp_path):
         assert sup.group.children == {}
     finally:
         sup.group.close(timeout_s=3.0)  # a child started by mistake is stopped all the same
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
+def test_omnilab_up_without_console_stops_on_a_signal(processes, net_overrides, tmp_path, sig):
+    """`omnilab up --no-console` (what a script or a service manager runs) stops itself and its
+    three processes on SIGTERM, ctrl+c and a closed terminal. Its handler used to set a
+    threading.Event that its main thread was waiting on: the handler, run on that thread inside
+    the wait, blocked on the event's lock forever, and the platform ran on."""
+    sets = [a for o in net_overrides for a in ("--set", o)]
+    up = processes.start_omnilab(
+        "up", ["up", "--no-console", *sets, "--run-dir", str(tmp_path / "run")]
+    )
+    assert wait_for(lambda: "all processes up" in up.tail(), 60.0), up.tail()
+    pids = [int(p) for p in re.findall(r"is up \(pid (\d+)", up.tail())]
+    assert len(pids) == 3, up.tail()
+    os.kill(up.pid, sig)
+    # The children stop within the launcher's grace (5 s each at worst) and `up` returns.
+    assert wait_for(lambda: up.popen.poll() is not None, 30.0), up.tail()
+    assert up.popen.returncode == 0, up.tail()
+    assert wait_for(lambda: all(_gone(p) for p in pids), 10.0)
+    assert "omnilab up: stopped" in up.tail(), up.tail()

@@ -203,11 +203,12 @@ def run(args: argparse.Namespace) -> int:
     app: Any = None
 
     def on_signal(sig: int, _frame: FrameType | None) -> None:
-        stop.set()
-        if app is not None:  # the console runs: leave it from outside its loop
-            threading.Thread(target=leave, args=(sig,), name="up-leave", daemon=True).start()
-        else:
-            raise KeyboardInterrupt
+        # No lock may be taken here: Python runs the handler on the main thread, which may be
+        # inside a wait holding that very lock (an Event.set here hung `up --no-console`).
+        if app is None:
+            raise KeyboardInterrupt  # unwinds through the finally: every child is stopped
+        stop.set()  # the main thread runs the console's loop here, never a wait on `stop`
+        threading.Thread(target=leave, args=(sig,), name="up-leave", daemon=True).start()
 
     def leave(sig: int) -> None:
         """Stop the children first, then ask the console to exit; exit anyway if it cannot.
@@ -238,14 +239,16 @@ def run(args: argparse.Namespace) -> int:
             start_all()
             wait_alive(sup, robot, ORDER, args.timeout)
             print("omnilab up: all processes up; ctrl+c stops them")
-            signal.signal(signal.SIGINT, lambda *_: stop.set())
-            while not stop.wait(0.5):
-                for name, info in sup.poll().items():
-                    if not info.running:
-                        raise RunFailed(
-                            f"{name} exited with code {info.exit_code}:\n{info.log_tail}"
-                        )
-            return 0
+            try:
+                while True:
+                    time.sleep(0.5)
+                    for name, info in sup.poll().items():
+                        if not info.running:
+                            raise RunFailed(
+                                f"{name} exited with code {info.exit_code}:\n{info.log_tail}"
+                            )
+            except KeyboardInterrupt:  # ctrl+c, SIGTERM, SIGHUP: the finally stops them all
+                return 0
         from tui.app import OmnilabConsole
         from tui.bridge import Bridge
 
