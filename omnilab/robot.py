@@ -364,6 +364,14 @@ class Robot:
         return self.wheels.encoder_counts_per_rev * self.motor.gear_ratio
 
     def check(self) -> None:
+        if self.overload.current_limit_a >= self.motor.current_limit_a:
+            # The amplifier never lets the current past its own limit: a protection limit at or
+            # above it could never trip, and a blocked rotor would never be reported.
+            raise FieldProblem(
+                "overload.current_limit_a",
+                f"{self.overload.current_limit_a} A must be below the amplifier's limit "
+                f"motor.current_limit_a ({self.motor.current_limit_a} A), or it can never trip",
+            )
         for i, w in enumerate(self.wheels.wheel):
             if w.distance_m > self.body.radius_m * 1.5:
                 raise FieldProblem(

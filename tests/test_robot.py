@@ -205,3 +205,13 @@ def test_robot_command_validates_the_servo_model_params_too(capsys):
     assert main(["robot", "--set", 'servo.controller="nonesuch"']) == 2
     err = capsys.readouterr().err
     assert "servo.controller" in err and "pid" in err
+
+
+def test_motor_protection_must_be_below_the_amplifier_current_limit() -> None:
+    # The amplifier clamps the current at motor.current_limit_a (6 A): overload protection at
+    # 6 A or more could never see its current, so a blocked rotor would never trip.
+    with pytest.raises(ConfigError) as info:
+        load_robot(None, ["overload.current_limit_a=6.0"])
+    assert "overload.current_limit_a" in str(info.value)
+    assert "motor.current_limit_a" in str(info.value)
+    assert load_robot(None, ["overload.current_limit_a=5.9"]).overload.current_limit_a == 5.9
