@@ -239,6 +239,9 @@ def run(args: argparse.Namespace) -> int:
             start_all()
             wait_alive(sup, robot, ORDER, args.timeout)
             print("omnilab up: all processes up; ctrl+c stops them")
+            # Our own handler for ctrl+c too: started in the background by a script, SIGINT
+            # comes ignored (POSIX), and Python keeps it so.
+            old[signal.SIGINT] = signal.signal(signal.SIGINT, on_signal)
             try:
                 while True:
                     time.sleep(0.5)
