@@ -24,17 +24,23 @@ def run(quick: bool) -> dict[str, Any]:
     monitor = OverloadMonitor.from_robot(robot)
     ticks = 2000 if quick else 20000
     tick_s = robot.rates.servo_period_s
-    counts = np.zeros(3)
+    # The inputs as the executive gives them (Controller.servo_task): encoder counts and
+    # currents as the drive state's tuples, the output's plain-float rows, duties and the
+    # state's sequence number, so the same code paths are timed.
+    counts: tuple[int, ...] = (0, 0, 0)
     servo_us, overload_us = np.zeros(ticks), np.zeros(ticks)
-    currents = np.full(3, 0.5)
+    currents = (0.5, 0.5, 0.5)
     for k in range(ticks):
         d = PeriodDisplacement(k // 10, 0.003, 0.0, 0.006)
         t0 = time.perf_counter()
         out = loop.tick(counts, d)
         t1 = time.perf_counter()
-        monitor.update(tick_s, out.following_error_rad, currents, out.velocity_rad_s)
+        monitor.update(
+            tick_s, out.following_errors_rad, currents, out.velocities_rad_s, out.duties, k + 1
+        )
         t2 = time.perf_counter()
-        counts = np.asarray(out.target_rad) / loop.rad_per_count  # a perfect plant
+        # A perfect plant: the wheels where the targets are, in whole counts.
+        counts = tuple(round(q / loop.rad_per_count) for q in out.targets_rad)
         servo_us[k], overload_us[k] = (t1 - t0) * 1e6, (t2 - t1) * 1e6
     budget_us = tick_s * 1e6
     servo = percentiles(servo_us, (50, 99))
