@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import math
 import threading
+import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -58,7 +59,7 @@ from link.bus import DriveState
 from link.frames import SonarScan
 from omnilab.geometry import Pose2D, Twist
 from omnilab.robot import Robot
-from omnilab.runtime import EventFlag, Scheduler, Tick
+from omnilab.runtime import Clock, EventFlag, Scheduler, Tick
 
 # Task priorities (lower runs first within a tick).
 PRIO_KINEMATICS = 0
@@ -124,17 +125,36 @@ class Refusal(Exception):
 
 
 def catchup_ticks(robot: Robot) -> int:
-    """How many late ticks IPC-1's scheduler runs back to back before it gives them up.
+    """How many late ticks IPC-1's scheduler runs back to back before it gives them up: as many
+    as make the drive timeout (`Controller.drive_timeout_ticks`, the same count).
 
-    As many as the drive timeout holds: after a stall shorter than that, every missed tick runs
-    and the plan is where the clock (and the world, which drove on with the last duties) is, so
-    the targets meet the wheels; after a longer one the servo holds and lands anyway (a state
-    more than drive_timeout_s of world time after the last), and ticks given up lose nothing.
-    With the scheduler's default of 20, a 20-40 ms stall left the plan that far behind the
-    wheels, and the loop braked them back past the tyres' grip.
+    After a stall shorter than the timeout every missed tick runs and the plan is where the
+    clock (and the world, which drove on with the last duties) is, so the targets meet the
+    wheels; after a longer one the servo holds and lands anyway (a state more than
+    drive_timeout_s of world time after the last), and ticks given up lose nothing. With the
+    scheduler's default of 20, a 20-40 ms stall left the plan that far behind the wheels, and
+    the loop braked them back past the tyres' grip.
     """
     a = robot.amplifier
     return max(1, math.ceil(a.drive_timeout_s / robot.rates.servo_period_s - 1e-9))
+
+
+def make_scheduler(
+    robot: Robot,
+    clock: Clock,
+    *,
+    on_error: Callable[[str, BaseException], None] | None = None,
+    timer: Callable[[], float] = time.perf_counter,
+) -> Scheduler:
+    """IPC-1's scheduler, the one build for the process (host.py), the virtual run and the
+    test rig: its tick and its catch-up are IPC-1's, not the caller's."""
+    return Scheduler(
+        clock,
+        robot.rates.servo_period_s,
+        max_catchup_ticks=catchup_ticks(robot),
+        on_error=on_error,
+        timer=timer,
+    )
 
 
 def _noop_publish(_: dict[str, Any]) -> None:
@@ -198,12 +218,12 @@ class Controller:
         # the world cannot keep up); clock time alone would hold when both processes were
         # descheduled together and IPC-1 merely woke first.
         self.drive_timeout_s = robot.amplifier.drive_timeout_s
-        self.drive_timeout_ticks = max(1, math.ceil(self.drive_timeout_s / self.servo_dt_s - 1e-9))
+        self.drive_timeout_ticks = catchup_ticks(robot)
         # A state that comes more than drive_timeout_s of WORLD time after the last one used (as
-        # many world steps missed as the hold counts ticks) is a spell
-        # without measurements as well: IPC-1 itself was away (descheduled) while the world ran
-        # on. Both kinds hold, and a hold ends on two fresh states, whose world times give the
-        # wheel speeds the servo lands from (ServoLoop.land).
+        # many world steps missed as the hold counts ticks) is a spell without measurements as
+        # well: IPC-1 itself was away (descheduled) while the world ran on. Both kinds hold, and
+        # a hold ends on two fresh states, whose world times give the wheel speeds the servo
+        # lands from (ServoLoop.land).
         self.drive_lost = False
         self.drive_losses = 0
         self._state_world_t: float | None = None  # world time of the newest state used [s]
@@ -306,8 +326,6 @@ class Controller:
             gap_s = math.inf if last_t is None else state.t - last_t
             if last_counts is not None and gap_s > self.drive_timeout_s + 1e-9:
                 away = True
-                if not self.drive_lost:
-                    self._lost_since = self._last_state_t
             elif self.drive_lost and last_counts is not None:
                 # Wheel speeds over one world step or a few: what the landing starts from.
                 k = self.servo.rad_per_count
@@ -321,6 +339,7 @@ class Controller:
                     if gap_s > 0
                     else (0.0,) * self.n  # a restarted world: its clock began again
                 )
+            previous_state_t = self._last_state_t
             self._last_counts = state.counts
             self._current = state.currents_a
             self._state_seq = state.seq
@@ -340,7 +359,10 @@ class Controller:
             and now - self._last_state_t >= self.drive_timeout_s - 1e-9
         ):
             if not self.drive_lost:
-                self._drive_lost(tick.t, "ipc1 late" if away else "no state")
+                if away:  # the spell began at the state before this late one
+                    self._drive_lost(tick.t, "ipc1 late", since=previous_state_t)
+                else:
+                    self._drive_lost(tick.t, "no state", since=self._last_state_t)
             self._states_in_hold = 1 if away else 0  # a late state is the first of the two
             self.servo.disable()  # every tick: a reset during the hold must not close the loop
         elif self.drive_lost:
@@ -377,7 +399,7 @@ class Controller:
     def landing_time_s(self) -> float:
         """How long the landing takes: the measured body twist to rest within the robot's
         hardest braking (limits.max_accel_m_s2, max_turn_accel), which the tyres' grip allows."""
-        tw = self.kinematics.forward(self._landing_from_rad_s)  # type: ignore[arg-type]
+        tw = self.kinematics.forward(self._landing_from_rad_s)
         lim = self.robot.limits
         return max(
             math.hypot(tw.vx_m_s, tw.vy_m_s) / lim.max_accel_m_s2,
@@ -390,15 +412,15 @@ class Controller:
         return self.servo.landing
 
     # -- quiet drive bus ------------------------------------------------------------------------
-    def _drive_lost(self, t_s: float, why: str) -> None:
+    def _drive_lost(self, t_s: float, why: str, *, since: float) -> None:
         """No drive state used for drive_timeout_s: hold (zero duties, jog halted), say so.
 
-        `why`: "no state" (the bus was quiet) or "ipc1 late" (IPC-1 was away, the world ran on).
+        `why`: "no state" (the bus was quiet) or "ipc1 late" (IPC-1 was away, the world ran on);
+        `since`: IPC-1's clock time of the last state before the spell.
         """
         self.drive_lost = True
         self.drive_losses += 1
-        if why != "ipc1 late":  # (a late state: the spell began at the state before it)
-            self._lost_since = self._last_state_t
+        self._lost_since = since
         self._mode_after_loss = (self.system.mode, self.system.mode_reason)
         self.jog.halt()
         if self.system.mode is not Mode.ESTOP:

@@ -27,14 +27,14 @@ from typing import IO, Any
 import zenoh
 
 from ipc1_control.commands import CommandError, parse_command, refusal
-from ipc1_control.executive import PRIO_SENSOR, Controller, Recorder, catchup_ticks
+from ipc1_control.executive import PRIO_SENSOR, Controller, Recorder, make_scheduler
 from link.bus import BusError, DriveCommand, DriveState, decode_drive_state, encode_drive_command
 from link.endpoint import SerialEndpoint
 from link.keys import Keys
 from link.session import close_all, open_session
 from link.zenoh_wire import LinkControl, ZenohWire
 from omnilab.robot import Robot
-from omnilab.runtime import Scheduler, Tick, WallClock, try_realtime
+from omnilab.runtime import Tick, WallClock, try_realtime
 
 REALTIME_PRIORITY = 50  # SCHED_FIFO of the servo tick thread (the world's is the same)
 
@@ -151,10 +151,9 @@ def run_ipc1(
 
     keys = Keys.of(robot.network)
     clock = WallClock()
-    sched = Scheduler(
+    sched = make_scheduler(
+        robot,
         clock,
-        robot.rates.servo_period_s,
-        max_catchup_ticks=catchup_ticks(robot),
         on_error=lambda name, exc: say(f"task {name} failed: {type(exc).__name__}: {exc}"),
     )
 

@@ -18,6 +18,7 @@ check A against the equations, never against the printed matrix.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from operator import mul
 from typing import Any
 
@@ -97,7 +98,7 @@ class OmniKinematics:
         """Wheel angle increments [rad] for a constant-twist body displacement over one period."""
         return self.matrix @ np.array([dx_m, dy_m, dtheta_rad])
 
-    def forward(self, wheel_speeds_rad_s: np.ndarray) -> Twist:
+    def forward(self, wheel_speeds_rad_s: Sequence[float] | np.ndarray) -> Twist:
         """Body twist from wheel speeds [rad/s] (least squares when n > 3)."""
         vx, vy, omega = self.pseudo_inverse @ np.asarray(wheel_speeds_rad_s, dtype=float)
         return Twist(float(vx), float(vy), float(omega))

@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from ipc1_control.commands import CommandError, parse_command
-from ipc1_control.executive import PRIO_SENSOR, Controller, catchup_ticks
+from ipc1_control.executive import PRIO_SENSOR, Controller, make_scheduler
 from ipc1_control.tasks.mission import Mission
 from ipc2_sonar.core import DirectPinger, SonarCore
 from link.bus import DriveCommand, DriveState
@@ -270,10 +270,9 @@ class VirtualRun:
 
         # -- IPC-1 (ipc1_control/host.py run_ipc1) ------------------------------------------------
         self.task_errors: list[str] = []
-        self.ipc1_sched = Scheduler(
+        self.ipc1_sched = make_scheduler(
+            robot,
             clock,
-            robot.rates.servo_period_s,
-            max_catchup_ticks=catchup_ticks(robot),
             timer=timer,
             on_error=lambda name, exc: self.task_errors.append(
                 f"task {name} failed: {type(exc).__name__}: {exc}"

@@ -11,11 +11,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 
-from ipc1_control.executive import Controller, catchup_ticks
+from ipc1_control.executive import Controller, make_scheduler
 from ipc1_control.tasks import parse_mission
 from link.bus import DriveState
 from omnilab.robot import Robot
-from omnilab.runtime import Scheduler, VirtualClock
+from omnilab.runtime import VirtualClock
 from sim.plant import Plant
 from sim.sonar import SonarModel
 from sim.worldfile import World
@@ -49,7 +49,7 @@ class Rig:
         self.world = world or World(name="test")
         self.clock = VirtualClock()
         self.dt = robot.rates.servo_period_s
-        self.sched = Scheduler(self.clock, self.dt, max_catchup_ticks=catchup_ticks(robot))
+        self.sched = make_scheduler(robot, self.clock)
         self.plant = Plant(robot, self.world)
         self.drive = SimDrive(self.plant)
         self.seq = 0
