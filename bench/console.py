@@ -4,7 +4,7 @@ console and the robot, and the console's CPU idle and on a mission.
 Figures, each next to the limit it chases (issue #11, item 4 and the console's share of item 2):
 - import time of each process's entry modules (world, IPC-1, IPC-2, the console), each in a
   fresh interpreter, the best of a few tries, and which heavy libraries each one loads;
-- `omnilab up` in a detached tmux (tui/tmux.py, 160x48, free loopback ports): wall time from
+- `omnilab up` in a detached tmux (omnilab_app/tmux.py, 160x48, free loopback ports): wall time from
   the command to its console's first frame (the map's legend on screen), to the robot shown
   (IPC-1's odometer in the status panel) and to every process alive;
 - the `omnilab up` process's own CPU (the console: utime + stime of all its threads, from
@@ -31,10 +31,10 @@ from bench import bench_main
 HEAVY = ("scipy", "filterpy", "textual", "zenoh", "pymunk", "matplotlib", "mcap", "lark", "numpy")
 # The modules each process imports before its loop runs (its command's run()).
 ENTRY: dict[str, tuple[str, ...]] = {
-    "world": ("omnilab.commands.sim", "sim.worldfile", "sim.process"),
-    "ipc1": ("omnilab.commands.ipc1", "ipc1_control.host", "omnilab.recording"),
-    "ipc2": ("omnilab.commands.ipc2", "ipc2_sonar.host"),
-    "console": ("omnilab.commands.up", "tui.app", "tui.bridge"),
+    "world": ("omnilab_app.commands.sim", "sim.worldfile", "sim.process"),
+    "ipc1": ("omnilab_app.commands.ipc1", "ipc1_control.host", "omnilab.recording"),
+    "ipc2": ("omnilab_app.commands.ipc2", "ipc2_sonar.host"),
+    "console": ("omnilab_app.commands.up", "tui.app", "tui.bridge"),
 }
 CONSOLE_IDLE_LIMIT_CORES = 0.08  # the console's share of the 0.5-core platform budget
 FIRST_FRAME_LIMIT_S = 1.0  # "at once"
@@ -80,8 +80,8 @@ def cpu_window(pids: dict[str, int], seconds: float) -> dict[str, float]:
 
 
 def _roles(up_pid: int) -> dict[str, int]:
-    """The children of `omnilab up` by role (python -m omnilab.cli ROLE ...)."""
-    from tui.tmux import children
+    """The children of `omnilab up` by role (python -m omnilab_app.cli ROLE ...)."""
+    from omnilab_app.tmux import children
 
     out = {}
     for kid in children(up_pid):
@@ -97,9 +97,9 @@ def _roles(up_pid: int) -> dict[str, int]:
 def up_session(window_s: float) -> dict[str, Any]:
     """`omnilab up` in tmux: time to the first frame and the robot, then CPU idle and on a
     mission."""
-    from omnilab.launcher import loopback_overrides, wait_for
+    from omnilab_app.launcher import loopback_overrides, wait_for
+    from omnilab_app.tmux import ALIVE, REPO, Tmux, children, odometer_x, running, up_argv
     from tui.screens import task_files
-    from tui.tmux import ALIVE, REPO, Tmux, children, odometer_x, running, up_argv
 
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:

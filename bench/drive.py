@@ -29,8 +29,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from omnilab.launcher import ProcessGroup, loopback_overrides, wait_for
 from omnilab.robot import load_robot
+from omnilab_app.launcher import ProcessGroup, loopback_overrides, wait_for
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 LIMIT_PLATFORM_CORES = 0.5

@@ -14,8 +14,8 @@ import numpy as np
 
 from bench import bench_main, percentiles
 from ipc1_control.executive import Controller
-from ipc1_control.tasks import parse_mission
 from link.bus import DriveState
+from missions import parse_mission
 from omnilab.robot import load_robot
 from omnilab.runtime import Tick
 from sim.plant import Plant

@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from link.frames import SonarScan, decode_frame
-from omnilab.launcher import ProcessGroup, loopback_overrides, wait_for
 from omnilab.robot import load_robot
+from omnilab_app.launcher import ProcessGroup, loopback_overrides, wait_for
 
 SCAN_BYTES = 41
 

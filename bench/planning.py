@@ -19,7 +19,7 @@ import numpy as np
 
 from bench import bench_main, percentiles
 from ipc1_control.kinematics import Odometer, OmniKinematics
-from ipc1_control.planning import (
+from missions.planning import (
     Interpolator,
     MotionLimits,
     Plan,

@@ -3,13 +3,13 @@
     .venv/bin/python -m bench.platform [--quick] [--json FILE] [--profile] [--run-dir DIR]
         [--variant console|hosts] [--window S]
 
-`omnilab up` runs in a real pseudo-terminal (a private tmux server, tui/tmux.py) on free loopback
-ports under its own robot id: once with the console ("console") and once with `--no-console`
-("hosts"). Each of its processes (world = `omnilab.cli sim`, ipc2, ipc1, and the `up` process
-itself, which is the console) is measured over a window (20 s, quick 8 s) in three phases: idle,
-jogging (arrow keys through tmux, or Ipc1Client.jog for the hosts alone, alternating forward and
-back every 2 s at the jog speed so the robot stays in the 8 m room) and on examples/square.task;
-idle and jog again beside one and beside two CPU-bound processes.
+`omnilab up` runs in a real pseudo-terminal (a private tmux server, omnilab_app/tmux.py) on free
+loopback ports under its own robot id: once with the console ("console") and once with
+`--no-console` ("hosts"). Each of its processes (world = `omnilab_app.cli sim`, ipc2, ipc1, and the
+`up` process itself, which is the console) is measured over a window (20 s, quick 8 s) in three
+phases: idle, jogging (arrow keys through tmux, or Ipc1Client.jog for the hosts alone, alternating
+forward and back every 2 s at the jog speed so the robot stays in the 8 m room) and on
+examples/square.task; idle and jog again beside one and beside two CPU-bound processes.
 
 CPU is read from /proc/<pid>/task/*/stat (utime + stime of ALL threads, in clock ticks), with a
 per-thread-name breakdown so the Zenoh threads' share is visible. Tick lateness comes from each
@@ -437,12 +437,12 @@ class _Platform:
     started_at: float = math.nan
 
     def start(self, timeout_s: float = 90.0) -> None:
-        from ipc1_control.client import Ipc1Client
+        from link.client import Ipc1Client
         from link.keys import Keys
         from link.session import open_session
-        from omnilab.launcher import loopback_overrides, wait_for
         from omnilab.robot import load_robot
-        from tui.tmux import ALIVE, Tmux, children, odometer_x, up_argv
+        from omnilab_app.launcher import loopback_overrides, wait_for
+        from omnilab_app.tmux import ALIVE, Tmux, children, odometer_x, up_argv
 
         tag = "console" if self.console else "hosts"
         overrides = loopback_overrides(f"benchplatform{tag}{os.getpid()}")
@@ -487,8 +487,8 @@ class _Platform:
 
     def wait_ready(self, timeout_s: float) -> float | None:
         """Seconds from start until every host reports and IPC-1 sees; None if not in time."""
-        from ipc1_control.client import sonar_fresh
-        from omnilab.launcher import wait_for
+        from link.client import sonar_fresh
+        from omnilab_app.launcher import wait_for
 
         mon = self.monitor
         assert mon is not None
@@ -526,8 +526,8 @@ class _Platform:
 
     def close(self) -> None:
         """Quit as a user does (q, or ctrl+c without the console); then make sure by pid."""
-        from omnilab.launcher import wait_for
-        from tui.tmux import running
+        from omnilab_app.launcher import wait_for
+        from omnilab_app.tmux import running
 
         with contextlib.suppress(Exception):
             if self.monitor is not None:
@@ -561,8 +561,8 @@ class _Driver:
         self.error = ""
 
     def start(self) -> None:
-        from ipc1_control.client import sonar_fresh
-        from omnilab.launcher import wait_for
+        from link.client import sonar_fresh
+        from omnilab_app.launcher import wait_for
 
         p = self.p
         if p.ipc1_mode() == "estop":  # a previous phase's e-stop: reset (counted there)
@@ -609,7 +609,7 @@ class _Driver:
                 self.error = f"{type(exc).__name__}: {exc}"
 
     def stop(self) -> None:
-        from omnilab.launcher import wait_for
+        from omnilab_app.launcher import wait_for
 
         self._stop.set()
         if self.thread is not None:

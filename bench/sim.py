@@ -59,9 +59,9 @@ def _process(duration_s: float) -> dict[str, Any]:
     from link.bus import DriveCommand, decode_drive_state, encode_drive_command
     from link.keys import Keys
     from link.session import open_session
-    from omnilab.launcher import ProcessGroup, loopback_overrides, wait_for
     from omnilab.robot import load_robot
     from omnilab.runtime import Scheduler, Tick, WallClock
+    from omnilab_app.launcher import ProcessGroup, loopback_overrides, wait_for
 
     # This script plays IPC-1 over Zenoh's drive/cmd and drive/state (bench.drive measures shm).
     overrides = [*loopback_overrides(), "network.drive_bus=zenoh"]

@@ -28,9 +28,9 @@ from link.frames import Message, SonarScan
 from link.keys import Keys
 from link.session import open_session
 from link.zenoh_wire import ZenohWire
-from omnilab.launcher import ProcessGroup, loopback_overrides, wait_for
 from omnilab.robot import Robot, load_robot
 from omnilab.runtime import Scheduler, WallClock
+from omnilab_app.launcher import ProcessGroup, loopback_overrides, wait_for
 
 
 def _measure(baud: int, duration_s: float) -> dict[str, Any]:

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from bench import bench_main, percentiles
-from omnilab.launcher import ProcessGroup, loopback_overrides, wait_for
+from omnilab_app.launcher import ProcessGroup, loopback_overrides, wait_for
 
 
 def figure(
@@ -60,8 +60,8 @@ class _System:
     """The three processes, a console session, and the logs this benchmark reads."""
 
     def __init__(self, group: ProcessGroup) -> None:
-        from ipc1_control.client import Ipc1Client
         from link.bus import decode_truth
+        from link.client import Ipc1Client
         from link.frames import Deframer, SonarScan
         from link.keys import Keys
         from link.session import open_session
@@ -116,7 +116,7 @@ class _System:
         return self.client.status() or {}
 
     def ready(self) -> bool:
-        from ipc1_control.client import sonar_fresh
+        from link.client import sonar_fresh
 
         return sonar_fresh(self.status()) and bool(self.truth)
 

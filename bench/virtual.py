@@ -2,7 +2,7 @@
 
     .venv/bin/python -m bench.virtual [--quick] [--json FILE] [--profile]
 
-Runs a mission (examples/square.task; --quick: a 1 m line) through `omnilab.virtual`:
+Runs a mission (examples/square.task; --quick: a 1 m line) through `omnilab_app.virtual`:
 once exactly as `omnilab run --virtual --seed 1` does (`run_virtual`, default world): its
 `speedup` is the figure the command prints ("x real time"), next to the same per CPU second of
 this process, which a loaded machine distorts less; once more with every task of every host
@@ -30,7 +30,7 @@ from typing import Any
 
 from omnilab.robot import load_robot
 from omnilab.runtime import Scheduler, Tick
-from omnilab.virtual import VirtualRun, run_virtual
+from omnilab_app.virtual import VirtualRun, run_virtual
 from sim.worldfile import World, load_world
 
 REPO = Path(__file__).resolve().parent.parent
@@ -70,7 +70,7 @@ def command(taskfile: Path, timeout_s: float = 120.0) -> dict[str, float]:
     """The whole `omnilab run TASKFILE --virtual --seed 1` in a child process [s], start-up,
     run and shutdown, and the speed-up its own line reports."""
     with tempfile.TemporaryDirectory() as run_dir:
-        argv = [sys.executable, "-m", "omnilab.cli", "run", str(taskfile), "--virtual"]
+        argv = [sys.executable, "-m", "omnilab_app.cli", "run", str(taskfile), "--virtual"]
         argv += ["--seed", "1", "--run-dir", run_dir]
         t0 = time.perf_counter()
         done = subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s, check=False)

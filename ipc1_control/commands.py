@@ -40,7 +40,7 @@ from omnilab.robot import Robot
 
 if TYPE_CHECKING:
     from ipc1_control.executive import Controller
-    from ipc1_control.tasks.mission import Mission
+    from missions.mission import Mission
 
 MAX_POSE_M = 1e4  # a pose farther than this is a typo, not a room
 MAX_TEXT_CHARS = 1_000_000
@@ -178,7 +178,7 @@ def parse_command(request: bytes | str | Mapping[str, Any], robot: Robot) -> Com
 
 
 def _parse_mission(args: Mapping[str, Any], robot: Robot) -> Mission:
-    from ipc1_control.tasks import load_mission, parse_mission
+    from missions import load_mission, parse_mission
 
     if ("file" in args) == ("text" in args):
         raise CommandError("'start': give exactly one of 'file' or 'text'", "start")
@@ -273,7 +273,7 @@ def _points(points: list[Pose2D]) -> list[dict[str, float]]:
 
 
 def _teach(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
-    from ipc1_control.tasks.teach import load_teach_points, save_teach_points
+    from missions.teach import load_teach_points, save_teach_points
 
     action = cmd.args["action"]
     if action == "point":  # at any moment, also while moving (paper c)

@@ -53,10 +53,10 @@ from ipc1_control.bases import (
 )
 from ipc1_control.jog import JogController
 from ipc1_control.overload import OverloadMonitor
-from ipc1_control.planning import Interpolator, Plan
 from ipc1_control.servo_loop import ServoLoop
 from link.bus import DriveState
 from link.frames import SonarScan
+from missions.planning import Interpolator, Plan
 from omnilab.geometry import Pose2D, Twist
 from omnilab.robot import Robot
 from omnilab.runtime import Clock, EventFlag, Scheduler, Tick

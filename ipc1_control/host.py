@@ -235,7 +235,7 @@ def run_ipc1(
         # The task language's parser is built now, before the real-time loop: built by the first
         # `start` (0.3 s of lark) in a Zenoh thread that shares the GIL with the FIFO tick, the
         # command's reply came after the client's timeout.
-        from ipc1_control.tasks import parse_mission
+        from missions import parse_mission
 
         parse_mission("", "<warm-up>", robot)
         sched.run(duration_s=duration_s, realtime_priority=REALTIME_PRIORITY)

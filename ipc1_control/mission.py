@@ -2,10 +2,11 @@
 
 Each step (the `mission` task of the executive, after kinematics in the same tick):
 * jog: the JogController's ramp and deadman, its twist into the planning base;
-* a running mission: the next task is planned from the odometer pose with the task's own planner
-  (`tasks.preview.advance`), its plans go one by one into the planning base, kinematics
-  interpolates them; settings update the planning context; sensor tasks become SENSOR_CTRL sent
-  with `send_reliable` and the mission waits for the ACK; record tasks call the recorder hook.
+* a running mission: the next task does what its type's `act` asks (missions.actions), never
+  what its class suggests: plans, planned from the odometer pose, go one by one into the planning
+  base and kinematics interpolates them; a sensor control becomes a SENSOR_CTRL sent with
+  `send_reliable` and the mission waits for the ACK; a recording action calls the recorder; a
+  hold waits for resume; a pose set moves the odometer; settings update the planning context.
 * obstacle check every step while a plan moves: the sonars whose beam covers the direction of the
   commanded body velocity (the robot is omnidirectional: sideways motion looks sideways) are read
   from the sensor base; a valid range closer than the stop distance (v^2 / (2 a) + margin, or the
@@ -34,15 +35,16 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from ipc1_control.bases import Mode, PlanningWriter, PlanProgress
-from ipc1_control.planning import MotionLimits, Plan
+from missions.planning import MotionLimits, Plan
 from omnilab.errors import OmnilabError
 from omnilab.geometry import Pose2D, Twist, se2_exp, wrap_angle
 
 if TYPE_CHECKING:
     from ipc1_control.executive import Controller
-    from ipc1_control.tasks.base import PlanContext, Task
-    from ipc1_control.tasks.mission import Mission
-    from ipc1_control.tasks.registry import Registry
+    from missions.actions import SensorControl, StartRecording, StopRecording
+    from missions.base import PlanContext, Task
+    from missions.mission import Mission
+    from missions.registry import Registry
 
 HOLD_S = 1.0  # the direction must stay clear this long before resuming [s]
 MOVING_EPS_M_S = 1e-4  # slower than this is "not moving" for the obstacle check
@@ -203,8 +205,8 @@ class MissionRunner:
     # -- control from commands ------------------------------------------------------------------
     def start(self, mission: Mission, t_s: float, registry: Registry | None = None) -> None:
         """Start `mission` from the odometer pose (the caller checked the mode)."""
-        from ipc1_control.tasks.base import PlanContext
-        from ipc1_control.tasks.registry import default_registry
+        from missions.base import PlanContext
+        from missions.registry import default_registry
 
         self.mission = mission
         self.registry = registry or mission.registry or default_registry()
@@ -557,10 +559,22 @@ class MissionRunner:
         self.c.emit("task_failed", t_s, task_index=self.task_index, message=message)
 
     def _next_task(self, t_s: float) -> None:
-        """Start tasks until one takes time (a plan, an ACK, a pause) or the mission ends."""
-        from ipc1_control.tasks import CONTROL, MOTION, RECORD, SENSOR
-        from ipc1_control.tasks.builtin import Pause, SetPose, TeachReplay
-        from ipc1_control.tasks.preview import advance
+        """Start tasks until one takes time (a plan, an ACK, a hold) or the mission ends.
+
+        Each task is run by what its type's `act` asks for (missions.actions), never by its
+        class, so a plugin's task of any kind runs as a built-in does."""
+        from missions.actions import (
+            Hold,
+            Motion,
+            ReplayTaught,
+            SensorControl,
+            SetOdometer,
+            StartRecording,
+            StopRecording,
+            act,
+        )
+        from missions.builtin import plan_through
+        from missions.preview import advance
 
         assert self.registry is not None and self._ctx is not None
         while True:
@@ -574,45 +588,47 @@ class MissionRunner:
                 return
             task = self._steps[self.task_index]
             task_type = self.registry.get(task.type_name)
-            category = task_type.category
             # Plan from where the robot believes it is (the paper replans from the current point).
             ctx = self._ctx.replace(pose=self.c.system.pose)
             try:
-                if isinstance(task, Pause):
+                action = act(task_type, task, ctx)
+                if isinstance(action, Hold):
+                    self._ctx = task_type.apply(task, ctx)
                     self.phase = Phase.PAUSED
                     self.cause = PauseCause.TASK
                     self._interrupted = None
-                    self.c.set_mode(Mode.PAUSED, "pause task")
-                    self.c.emit("pause", t_s, cause="pause task", task_index=self.task_index)
+                    self.c.set_mode(Mode.PAUSED, action.reason)
+                    self.c.emit("pause", t_s, cause=action.reason, task_index=self.task_index)
                     return
-                if category == SENSOR:
+                if isinstance(action, SensorControl):
                     self._ctx = task_type.apply(task, ctx)
-                    if self._send_sensor_ctrl(task, t_s):
+                    if self._send_sensor_ctrl(action, t_s):
                         return
                     self.c.emit("task_done", t_s, task_index=self.task_index, task=task.statement)
                     continue
-                if category == RECORD:
+                if isinstance(action, StartRecording | StopRecording):
                     self._ctx = task_type.apply(task, ctx)
-                    self._record(task, ctx)
+                    self._record(task, action)
                     self.c.emit("task_done", t_s, task_index=self.task_index, task=task.statement)
                     continue
-                if isinstance(task, TeachReplay) and task.path is None:
-                    from ipc1_control.tasks.builtin import plan_through
-
-                    plans: Sequence[Plan] = plan_through(self.c.teach_points, ctx)
-                    after = task_type.apply(task, ctx)
-                else:
+                plans: Sequence[Plan]
+                if isinstance(action, ReplayTaught):
+                    plans, after = (
+                        plan_through(self.c.teach_points, ctx),
+                        task_type.apply(task, ctx),
+                    )
+                elif isinstance(action, Motion):
+                    plans, after = action.plans, task_type.apply(task, ctx)
+                else:  # None or a pose set: the type's plans (maybe none) and its context
                     plans, after = advance(task, ctx, self.registry)
-                    if isinstance(task, TeachReplay) and not plans and task.path is not None:
-                        raise task.error(f"teach file '{task.path}' not found or empty")
                 self._ctx = after
-                if isinstance(task, SetPose):
-                    self.c.set_pose(task.pose)
+                if isinstance(action, SetOdometer):
+                    self.c.set_pose(action.pose)
             except (OmnilabError, ValueError, OSError) as exc:
                 message = exc.format_message() if isinstance(exc, OmnilabError) else str(exc)
                 self._fail(t_s, message)
                 return
-            if plans and category in (MOTION, CONTROL):
+            if plans:
                 self._plans = list(plans)
                 self._install(self._plans.pop(0))
                 self.phase = Phase.RUNNING
@@ -620,31 +636,27 @@ class MissionRunner:
                 return
             self.c.emit("task_done", t_s, task_index=self.task_index, task=task.statement)
 
-    def _record(self, task: Task, ctx: PlanContext) -> None:
-        from ipc1_control.tasks.builtin import RecordStart, RecordStop
+    def _record(self, task: Task, action: StartRecording | StopRecording) -> None:
+        from missions.actions import StartRecording
 
         rec = self.c.recorder
         if rec is None:
             raise task.error("no recorder in this run: record tasks need one")
-        if isinstance(task, RecordStart):
-            rec.start(str(ctx.resolve(task.path)))
-        elif isinstance(task, RecordStop):
+        if isinstance(action, StartRecording):
+            rec.start(str(action.path))
+        else:
             rec.stop()
 
-    def _send_sensor_ctrl(self, task: Task, t_s: float) -> bool:
-        """Send the task's SENSOR_CTRL; True if the mission must wait for the ACK."""
-        from ipc1_control.tasks.builtin import SonarPeriod, SonarSwitch
+    def _send_sensor_ctrl(self, action: SensorControl, t_s: float) -> bool:
+        """Send the action's SENSOR_CTRL; True if the mission must wait for the ACK."""
         from link.frames import SensorCtrl
 
         mask = self.enabled_mask
-        period_ms = 0
-        if isinstance(task, SonarSwitch):
-            bits = 0
-            for i in task.sensors:
-                bits |= 1 << i
-            mask = mask | bits if task.on else mask & ~bits
-        elif isinstance(task, SonarPeriod):
-            period_ms = round(task.period_s * 1000)
+        for i in action.on:
+            mask |= 1 << i
+        for i in action.off:
+            mask &= ~(1 << i)
+        period_ms = 0 if action.period_s is None else round(action.period_s * 1000)
         f = self.robot.sonar.filter
         self.enabled_mask = mask
         for i in range(len(self._axes)):

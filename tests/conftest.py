@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from omnilab.launcher import ProcessGroup, loopback_overrides
 from omnilab.robot import Robot, load_robot
+from omnilab_app.launcher import ProcessGroup, loopback_overrides
 
 REPO = Path(__file__).resolve().parent.parent
 EXAMPLES = REPO / "examples"

@@ -12,8 +12,8 @@ import math
 from collections.abc import Callable, Sequence
 
 from ipc1_control.executive import Controller, make_scheduler
-from ipc1_control.tasks import parse_mission
 from link.bus import DriveState
+from missions import parse_mission
 from omnilab.robot import Robot
 from omnilab.runtime import VirtualClock
 from sim.plant import Plant

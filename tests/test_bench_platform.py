@@ -23,7 +23,7 @@ from bench.platform import (
     top_functions,
     window_lateness,
 )
-from tui.tmux import running
+from omnilab_app.tmux import running
 
 EDGES = [50, 100, 200, 500, 1000, None]  # us; None: the overflow bucket (inf)
 

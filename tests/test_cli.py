@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from omnilab.cli import COMMANDS, main
+from omnilab_app.cli import COMMANDS, main
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -25,7 +25,7 @@ def test_check_does_not_load_zenoh_or_pymunk():
     # DESIGN.md section 9: only the command that needs a package imports it.
     square = str(EXAMPLES / "square.task")
     probe = (
-        "import sys; from omnilab.cli import main; "
+        "import sys; from omnilab_app.cli import main; "
         f"code = main(['check', '-q', {square!r}]); "
         "print('zenoh' in sys.modules, 'pymunk' in sys.modules, 'textual' in sys.modules, code)"
     )

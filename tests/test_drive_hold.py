@@ -30,9 +30,9 @@ from ipc1_control.bases import Mode
 from ipc1_control.executive import DRIVE_LOST
 from link.bus import DriveState
 from omnilab.errors import ConfigError
-from omnilab.launcher import ProcessGroup
 from omnilab.robot import Robot, load_robot
 from omnilab.runtime import Tick
+from omnilab_app.launcher import ProcessGroup
 from sim.plant import Plant
 
 

@@ -9,11 +9,11 @@ from typing import Any
 import zenoh
 from integration.harness import TruthLog, listening
 
-from ipc1_control.client import Ipc1Client, sonar_fresh
+from link.client import Ipc1Client, sonar_fresh
 from link.keys import Keys
 from link.session import open_session
-from omnilab.launcher import ProcessGroup, wait_for
 from omnilab.robot import Robot
+from omnilab_app.launcher import ProcessGroup, wait_for
 
 
 def test_jog_over_ipc1_cmd_moves_the_robot_in_the_world(

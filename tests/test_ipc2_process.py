@@ -25,9 +25,9 @@ from link.frames import Message, SensorCtrl, SonarScan
 from link.keys import Keys
 from link.session import open_session
 from link.zenoh_wire import ZenohWire
-from omnilab.launcher import ProcessGroup, wait_for
 from omnilab.robot import Robot
 from omnilab.runtime import Scheduler, Tick, WallClock
+from omnilab_app.launcher import ProcessGroup, wait_for
 
 EVENT_S = 6.0
 WALL_MM = 1750

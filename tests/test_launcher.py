@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from omnilab.launcher import ProcessGroup, free_port, loopback_overrides, wait_for
+from omnilab_app.launcher import ProcessGroup, free_port, loopback_overrides, wait_for
 
 
 def _gone(pid: int) -> bool:
@@ -78,7 +78,7 @@ def test_omnilab_up_starts_nothing_once_stopped(tmp_path):
     console quit before that must not leave children started after the final stop_all."""
     import argparse
 
-    from omnilab.commands.up import Supervisor
+    from omnilab_app.commands.up import Supervisor
 
     args = argparse.Namespace(robot=None, overrides=[], world=None, timeout=20.0)
     sup = Supervisor(args, tmp_path / "logs")

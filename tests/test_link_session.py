@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from link.session import open_session, zenoh_config
-from omnilab.launcher import free_port, wait_for
 from omnilab.robot import Robot, load_robot
+from omnilab_app.launcher import free_port, wait_for
 
 
 def test_peer_mode_loopback_endpoints_no_multicast(net_overrides: list[str]) -> None:

@@ -18,8 +18,8 @@ import pytest
 
 from link.frames import SensorCtrl, SonarScan
 from link.selftest import LinkHost, synthetic_ranges
-from omnilab.launcher import ProcessGroup, wait_for
 from omnilab.robot import load_robot
+from omnilab_app.launcher import ProcessGroup, wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -48,7 +48,7 @@ def ipc1(net_overrides: list[str]) -> Iterator[LinkHost]:
 
 def omnilab(overrides: list[str], *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "omnilab.cli", *args, *_sets(overrides)],
+        [sys.executable, "-m", "omnilab_app.cli", *args, *_sets(overrides)],
         capture_output=True,
         text=True,
         timeout=30,

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import Phase, assume, given, settings
 from hypothesis import strategies as st
 
-from ipc1_control.planning import (
+from missions.planning import (
     ArcPlan,
     Interpolator,
     LinePlan,
@@ -61,7 +61,7 @@ def within(value: float, limit: float) -> bool:
 def check_profile(p: object, v_max: float, a_max: float) -> None:
     """Mean velocity per period within v_max; change between periods (rest before and after)
     within a_max * T; whole periods; ends exactly on the target."""
-    from ipc1_control.planning import Trapezoid
+    from missions.planning import Trapezoid
 
     assert isinstance(p, Trapezoid)
     n, t = p.n_periods, p.period_s

@@ -1,7 +1,7 @@
 """Recordings: channels, schemas and fields as docs/RECORDING.md says; export and plot files.
 
 The recording is synthesized from known trajectories: a 1 m square driven by translation only
-(four LinePlans from ipc1_control.planning) as /plan, the same poses shifted by a known offset
+(four LinePlans from missions.planning) as /plan, the same poses shifted by a known offset
 as /odometry and /truth, reports at 200 ms, sonar scans, link stats and events. Every expected
 value below follows from what was written, not from reading the code's output back.
 """
@@ -17,9 +17,7 @@ from typing import Any
 
 import pytest
 
-from ipc1_control.planning import LinePlan, MotionLimits
-from omnilab.analysis import export_csv, flatten, plot_recording
-from omnilab.cli import main
+from missions.planning import LinePlan, MotionLimits
 from omnilab.geometry import Pose2D
 from omnilab.recording import (
     CHANNELS,
@@ -33,6 +31,8 @@ from omnilab.recording import (
     pose_record,
     read_recording,
 )
+from omnilab_app.analysis import export_csv, flatten, plot_recording
+from omnilab_app.cli import main
 
 DOCS = Path(__file__).resolve().parent.parent / "docs" / "RECORDING.md"
 PERIOD_S = 0.010
@@ -463,7 +463,7 @@ def test_pose_mirrors_only_when_asked(tmp_path: Path) -> None:
 
 
 def test_an_odometer_set_mid_run_is_a_jump_not_travel() -> None:
-    from omnilab.analysis import PoseSeries
+    from omnilab_app.analysis import PoseSeries
 
     # 10 ms samples at 0.3 m/s (3 mm apart), then `pose 0 0 0` moves the odometer back 2 m.
     xs = [-2.0 + 0.003 * k for k in range(5)] + [0.0, 0.003]

@@ -195,7 +195,7 @@ def test_shipped_robot_file_is_plain_toml():
 
 
 def test_robot_command_validates_the_servo_model_params_too(capsys):
-    from omnilab.cli import main
+    from omnilab_app.cli import main
 
     assert main(["robot"]) == 0
     assert "valid" in capsys.readouterr().out

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import pytest
 
-from omnilab.analysis import plot_recording
-from omnilab.launcher import wait_for
 from omnilab.recording import channels_of, load_recording
+from omnilab_app.analysis import plot_recording
+from omnilab_app.launcher import wait_for
 
 REPO = Path(__file__).resolve().parent.parent
 EXAMPLE = REPO / "examples" / "arc_translate.task"
@@ -48,7 +48,7 @@ def omnilab_run(
 ) -> tuple[subprocess.CompletedProcess[str], dict, int]:
     run_dir = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "omnilab.cli", "run", *args, "--run-dir", str(run_dir)],
+        [sys.executable, "-m", "omnilab_app.cli", "run", *args, "--run-dir", str(run_dir)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -175,7 +175,7 @@ def test_an_estop_is_reported_as_the_estop_not_the_abort_it_causes() -> None:
     import threading
     from types import SimpleNamespace
 
-    from omnilab.commands.run import wait_mission
+    from omnilab_app.commands.run import wait_mission
 
     aborted = {"event": "mission_aborted", "t": 5.0, "reason": "emergency stop: overload"}
     estop = {"event": "estop", "t": 5.0, "reason": "stall", "message": "overload on wheel w1"}
@@ -199,7 +199,7 @@ def test_a_signalled_runner_leaves_no_process(tmp_path: Path, sig: signal.Signal
     task.write_text("speed 0.2\nline by 3 0\n")
     run_dir = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "omnilab.cli", "run", str(task), "--run-dir", str(run_dir)],
+        [sys.executable, "-m", "omnilab_app.cli", "run", str(task), "--run-dir", str(run_dir)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
@@ -216,7 +216,7 @@ def test_a_signalled_runner_leaves_no_process(tmp_path: Path, sig: signal.Signal
 def test_bad_inputs_are_exit_2_before_anything_starts(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
-    from omnilab.cli import main
+    from omnilab_app.cli import main
 
     assert main(["run", str(tmp_path / "missing.task")]) == 2
     assert "does not exist" in capsys.readouterr().err

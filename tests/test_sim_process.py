@@ -25,8 +25,8 @@ from link.bus import (
 )
 from link.keys import Keys
 from link.session import open_session
-from omnilab.launcher import ProcessGroup, wait_for
 from omnilab.robot import Robot
+from omnilab_app.launcher import ProcessGroup, wait_for
 
 
 def _get(session: zenoh.Session, key: str, payload: bytes) -> bytes:

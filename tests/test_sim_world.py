@@ -231,7 +231,7 @@ def test_omnilab_sim_check_validates_a_world() -> None:
         [
             sys.executable,
             "-m",
-            "omnilab.cli",
+            "omnilab_app.cli",
             "sim",
             "--check",
             "--world",
@@ -244,7 +244,7 @@ def test_omnilab_sim_check_validates_a_world() -> None:
     assert out.returncode == 0, out.stderr
     assert "t = 3.0 s: add intruder" in out.stdout
     bad = subprocess.run(
-        [sys.executable, "-m", "omnilab.cli", "sim", "--check", "--world", "/nonexistent.toml"],
+        [sys.executable, "-m", "omnilab_app.cli", "sim", "--check", "--world", "/nonexistent.toml"],
         capture_output=True,
         text=True,
         timeout=30,

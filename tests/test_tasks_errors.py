@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from ipc1_control.tasks import load_mission, parse_mission
+from missions import load_mission, parse_mission
 from omnilab.errors import SourceError, UsageError
 from omnilab.robot import Robot, load_robot
 

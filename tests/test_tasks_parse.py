@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from ipc1_control.tasks import Mission, Repeat, Task, parse_mission
-from ipc1_control.tasks import builtin as b
+from missions import Mission, Repeat, Task, parse_mission
+from missions import builtin as b
 from omnilab.geometry import Pose2D
 from omnilab.robot import Robot
 

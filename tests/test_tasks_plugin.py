@@ -20,8 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from ipc1_control.tasks import load_registry, parse_mission
-from ipc1_control.tasks.preview import preview
+from missions import load_registry, parse_mission
+from missions.preview import preview
 from omnilab.errors import ConfigError
 from omnilab.robot import Robot
 
@@ -30,8 +30,8 @@ SPIRAL = REPO / "examples" / "plugins" / "omnilab-spiral"
 
 HOP = '''
 from dataclasses import dataclass
-from ipc1_control.planning import plan_line
-from ipc1_control.tasks import MOTION, Task, TaskTypeBase
+from missions.planning import plan_line
+from missions import MOTION, Task, TaskTypeBase
 
 
 @dataclass(frozen=True)
@@ -165,7 +165,7 @@ def test_plugin_through_the_real_command_line(on_path: Path, tmp_path: Path) -> 
     task.write_text("speed 0.3\nspiral 1.5 0.1\n")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(on_path), str(REPO)])}
     done = subprocess.run(
-        [sys.executable, "-m", "omnilab.cli", "check", "-q", str(task)],
+        [sys.executable, "-m", "omnilab_app.cli", "check", "-q", str(task)],
         capture_output=True, text=True, timeout=60, env=env, cwd=tmp_path,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr

@@ -1,7 +1,7 @@
 """The mission preview (planning folded through the tasks), teach files, `omnilab check` / `plan`.
 
 Expected durations come from the trapezoid: ramp v/a, cruise D/v - v/a, each rounded up to whole
-10 ms periods (ipc1_control.planning.trapezoid).
+10 ms periods (missions.planning.trapezoid).
 """
 
 from __future__ import annotations
@@ -14,13 +14,13 @@ from pathlib import Path
 
 import pytest
 
-from ipc1_control.tasks import parse_mission
-from ipc1_control.tasks.preview import preview
-from ipc1_control.tasks.teach import load_teach_points, save_teach_points
-from omnilab.cli import main
+from missions import parse_mission
+from missions.preview import preview
+from missions.teach import load_teach_points, save_teach_points
 from omnilab.errors import SourceError
 from omnilab.geometry import Pose2D
 from omnilab.robot import Robot
+from omnilab_app.cli import main
 
 REPO = Path(__file__).resolve().parent.parent
 EXAMPLES = REPO / "examples"
@@ -86,7 +86,7 @@ def test_teach_files_round_trip_and_replay(tmp_path: Path, robot: Robot) -> None
     assert load_teach_points(path) == points
     task = tmp_path / "t.task"
     task.write_text("teach replay taught.jsonl\nteach replay\nteach replay missing.jsonl\n")
-    from ipc1_control.tasks import load_mission
+    from missions import load_mission
 
     result = preview(load_mission(task, robot), robot)
     replay, session, missing = result.items
@@ -113,7 +113,7 @@ def test_every_example_passes_check_as_a_real_process(tmp_path: Path) -> None:
     files = sorted(str(p) for p in EXAMPLES.glob("*.task"))
     assert len(files) >= 6
     done = subprocess.run(
-        [sys.executable, "-m", "omnilab.cli", "check", *files],
+        [sys.executable, "-m", "omnilab_app.cli", "check", *files],
         capture_output=True, text=True, timeout=60, cwd=REPO,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
@@ -126,7 +126,7 @@ def test_broken_file_exits_2_with_the_message_on_stderr(tmp_path: Path) -> None:
     broken = tmp_path / "broken.task"
     broken.write_text("speed 0.3\nrepeat 2\n  line by 1 0\n  spin 90\nend\n")
     done = subprocess.run(
-        [sys.executable, "-m", "omnilab.cli", "check", str(broken)],
+        [sys.executable, "-m", "omnilab_app.cli", "check", str(broken)],
         capture_output=True, text=True, timeout=60, cwd=REPO,
     )  # fmt: skip
     assert done.returncode == 2

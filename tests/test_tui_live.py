@@ -22,9 +22,9 @@ from typing import Any
 import pytest
 from textual.widgets import Button, Input
 
-from omnilab.commands.up import Supervisor
-from omnilab.launcher import loopback_overrides
 from omnilab.robot import Robot, load_robot
+from omnilab_app.commands.up import Supervisor
+from omnilab_app.launcher import loopback_overrides
 from tui import panels
 from tui.app import OmnilabConsole
 from tui.bridge import Bridge

@@ -17,8 +17,8 @@ from typing import Any
 
 import pytest
 
-from omnilab.commands.up import start_failures
 from omnilab.robot import Robot
+from omnilab_app.commands.up import start_failures
 from tui import panels
 from tui.app import JOG_RESEND_S, OBSTACLE_AHEAD_M, OmnilabConsole
 from tui.bridge import NullBackend

@@ -2,8 +2,8 @@
 
 Free loopback ports are passed with `--set network.*` (loopback_overrides), which `omnilab up`
 forwards to each child, so this runs beside a platform already up on the default ports. The
-tmux server is private to this test (its own socket, see tui/tmux.py) and is killed in a finally;
-the children of `omnilab up` are found from its pid and must all be gone after q.
+tmux server is private to this test (its own socket, see omnilab_app/tmux.py) and is killed in a
+finally; the children of `omnilab up` are found from its pid and must all be gone after q.
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from omnilab.launcher import loopback_overrides, wait_for
+from omnilab_app.launcher import loopback_overrides, wait_for
+from omnilab_app.tmux import ALIVE, REPO, Tmux, children, odometer_x, running, up_argv
 from tui.screens import task_files
-from tui.tmux import ALIVE, REPO, Tmux, children, odometer_x, running, up_argv
 
 pytestmark = pytest.mark.integration
 
@@ -43,7 +43,7 @@ def test_omnilab_up_in_a_terminal_jogs_runs_square_and_quits_cleanly(tmp_path: P
         # the three children run on this test's ports, not the defaults
         kids = children(up_pid)
         cmdlines = [Path(f"/proc/{k}/cmdline").read_bytes().split(b"\0") for k in kids]
-        roles = sorted(c[3].decode() for c in cmdlines)  # python -m omnilab.cli ROLE ...
+        roles = sorted(c[3].decode() for c in cmdlines)  # python -m omnilab_app.cli ROLE ...
         assert roles == ["ipc1", "ipc2", "sim"], cmdlines
         assert all(world_endpoint.encode() in b"".join(c) for c in cmdlines)
 

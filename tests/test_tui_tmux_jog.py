@@ -17,12 +17,12 @@ from pathlib import Path
 
 import pytest
 
-from ipc1_control.client import Ipc1Client
+from link.client import Ipc1Client
 from link.keys import Keys
 from link.session import open_session
-from omnilab.launcher import loopback_overrides, wait_for
 from omnilab.robot import load_robot
-from tui.tmux import ALIVE, Tmux, children, odometer_x, running, up_argv
+from omnilab_app.launcher import loopback_overrides, wait_for
+from omnilab_app.tmux import ALIVE, Tmux, children, odometer_x, running, up_argv
 
 # Each direction held for 1.25 s (25 presses 50 ms apart, as a terminal repeats a held key):
 # at the jog speed, 0.2 m/s, ~0.25 m each way, then the opposite way, so the robot stays within

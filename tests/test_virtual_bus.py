@@ -1,4 +1,4 @@
-"""The virtual run's shortcuts against what they replace (omnilab/virtual.py).
+"""The virtual run's shortcuts against what they replace (omnilab_app/virtual.py).
 
 * The in-memory drive bus hands `DriveCommand` / `DriveState` objects over
   (`WorldCore.tick_command`) instead of the `drive/cmd` / `drive/state` payloads; the wire
@@ -16,7 +16,7 @@ import math
 
 from link.bus import DriveCommand, DriveState, decode_drive_state, encode_drive_command
 from omnilab.robot import Robot
-from omnilab.virtual import MemoryDriveBus, VirtualRun
+from omnilab_app.virtual import MemoryDriveBus, VirtualRun
 from sim.process import WorldCore
 from sim.worldfile import World
 

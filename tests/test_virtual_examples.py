@@ -14,11 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from ipc1_control.tasks import load_mission
-from ipc1_control.tasks.preview import preview
+from missions import load_mission
+from missions.preview import preview
 from omnilab.geometry import Pose2D, wrap_angle
 from omnilab.robot import Robot
-from omnilab.virtual import VirtualRun
+from omnilab_app.virtual import VirtualRun
 from sim.worldfile import load_world
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"

@@ -1,4 +1,4 @@
-"""The virtual-clock run: world, IPC-2 and IPC-1 in one process (omnilab/virtual.py).
+"""The virtual-clock run: world, IPC-2 and IPC-1 in one process (omnilab_app/virtual.py).
 
 Scenario tests of the whole stack, deterministic for a seed: the obstacle pause, a cut line, a
 wall with the sonars off, a faulty line, a slow line. Expected values come from the world files,
@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 from link.frames import Message, SonarScan
 from omnilab.errors import RunFailed
 from omnilab.robot import Robot, load_robot
-from omnilab.virtual import VirtualRun, run_virtual
+from omnilab_app.virtual import VirtualRun, run_virtual
 from sim.worldfile import Box, Wall, World, load_world
 
 REPO = Path(__file__).resolve().parent.parent
@@ -252,7 +252,7 @@ def test_cli_virtual_run_exit_codes_and_summary(tmp_path: Path) -> None:
     (task failure) is RunFailed, the CLI's exit 1."""
     import json
 
-    from omnilab.cli import main
+    from omnilab_app.cli import main
 
     task = tmp_path / "short.task"
     task.write_text(SHORT)

@@ -735,8 +735,8 @@ def plan_path_of(
     path: Path, robot: Robot, start: tuple[float, float, float] | None, every: int = 5
 ) -> list[tuple[float, float]]:
     """The planned path of a task file from `start`, one point every `every` 10 ms periods."""
-    from ipc1_control.tasks import load_mission
-    from ipc1_control.tasks.preview import preview
+    from missions import load_mission
+    from missions.preview import preview
     from omnilab.geometry import Pose2D
 
     mission = load_mission(path, robot)

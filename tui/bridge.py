@@ -88,7 +88,7 @@ class Bridge:
     def start(self) -> None:
         import zenoh
 
-        from ipc1_control.client import Ipc1Client
+        from link.client import Ipc1Client
         from link.keys import Keys
         from link.session import open_session
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from integration.harness import Stack
 
-from omnilab.launcher import ProcessGroup
+from omnilab_app.launcher import ProcessGroup
 
 
 @pytest.fixture

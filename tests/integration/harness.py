@@ -24,14 +24,14 @@ from typing import Any
 
 import zenoh
 
-from ipc1_control.client import Ipc1Client, sonar_fresh
 from link.bus import BusError, DriveState, Truth, decode_drive_state, decode_truth
+from link.client import Ipc1Client, sonar_fresh
 from link.faults import parse_link_faults
 from link.keys import Keys
 from link.session import open_session
 from link.zenoh_wire import put_faults, query_stats
-from omnilab.launcher import Child, ProcessGroup, wait_for
 from omnilab.robot import Robot, load_robot
+from omnilab_app.launcher import Child, ProcessGroup, wait_for
 
 ROLES = ("sim", "ipc2", "ipc1")
 

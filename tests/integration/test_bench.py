@@ -21,7 +21,7 @@ def test_omnilab_bench_quick_prints_a_table_and_writes_json(tmp_path: Path) -> N
         [
             sys.executable,
             "-m",
-            "omnilab.cli",
+            "omnilab_app.cli",
             "bench",
             "--quick",
             "--only",

@@ -11,7 +11,7 @@ import time
 import pytest
 from integration.harness import Stack, angle_diff_rad, box_clearance_m
 
-from omnilab.launcher import wait_for
+from omnilab_app.launcher import wait_for
 
 pytestmark = pytest.mark.integration
 

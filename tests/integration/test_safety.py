@@ -15,8 +15,8 @@ import pytest
 import zenoh
 from integration.harness import Stack
 
-from ipc1_control.client import Ipc1Client
-from omnilab.launcher import wait_for
+from link.client import Ipc1Client
+from omnilab_app.launcher import wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -55,7 +55,8 @@ def test_a_killed_ipc1_lets_the_drive_watchdog_zero_the_motors(stack: Stack) -> 
     assert last_cmd_t is not None and first_zero_t is not None, "no command, or no watchdog"
     timeout_s = stack.robot.amplifier.watchdog_s
     period_s = stack.robot.rates.physics_period_s
-    assert 0 < first_zero_t - last_cmd_t <= timeout_s + 2 * period_s, (
+    # (1e-9: the world's times are sums of 1 ms steps, so 52 ms may come out a hair above.)
+    assert 0 < first_zero_t - last_cmd_t <= timeout_s + 2 * period_s + 1e-9, (
         f"watchdog {first_zero_t - last_cmd_t:.4f} s after the last command, limit {timeout_s} s"
     )
     after = [s for s in states if s.t >= first_zero_t]

@@ -14,8 +14,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ipc1_control.planning import Plan, plan_arc, plan_line
-from ipc1_control.tasks import MOTION, Args, PlanContext, Task, TaskTypeBase
+from missions import MOTION, Args, PlanContext, Task, TaskTypeBase
+from missions.planning import Plan, plan_arc, plan_line
 
 __all__ = ["Polygon", "PolygonType", "Spiral", "SpiralType", "spiral_radii"]
 

@@ -27,13 +27,13 @@ from lark.exceptions import (
 )
 from lark.lexer import PatternStr
 
-from ipc1_control.tasks.base import Arg, Args, Task
-from ipc1_control.tasks.mission import Mission, Repeat
-from omnilab.errors import ConfigError, SourceError, UsageError
-from omnilab.robot import Robot, load_robot
+from missions.base import Arg, Args, Task
+from missions.mission import Mission, Repeat
+from omnilab.errors import ConfigError, SourceError
+from omnilab.robot import Robot
 
 if TYPE_CHECKING:
-    from ipc1_control.tasks.registry import Registry
+    from missions.registry import Registry
 
 MAX_REPEAT = 1_000_000
 
@@ -297,7 +297,7 @@ class MissionParser:
                 raise TypeError(
                     f"task type {kind!r} ({self.registry.origin(kind)}) built "
                     f"{type(task).__name__}; build() must return a frozen dataclass "
-                    "subclassing ipc1_control.tasks.Task"
+                    "subclassing missions.Task"
                 )
             task = dataclasses.replace(
                 task,
@@ -350,35 +350,3 @@ def _args(
         flags=frozenset(flags),
         base_dir=base_dir,
     )
-
-
-def parse_mission(
-    text: str,
-    source: str = "<string>",
-    robot: Robot | None = None,
-    *,
-    registry: Registry | None = None,
-    base_dir: Path | None = None,
-) -> Mission:
-    """Parse mission text; raise SourceError (`file:line:col: ...`) on the first problem."""
-    from ipc1_control.tasks.registry import default_registry
-
-    registry = registry if registry is not None else default_registry()
-    robot = robot if robot is not None else load_robot()
-    return registry.parser().parse(text, source=source, robot=robot, base_dir=base_dir)
-
-
-def load_mission(
-    path: str | Path, robot: Robot | None = None, *, registry: Registry | None = None
-) -> Mission:
-    """Read and parse a task file; the file's name is the source in every message."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UsageError(f"{path}: file not found") from None
-    except IsADirectoryError:
-        raise UsageError(f"{path}: is a directory, expected a task file") from None
-    except UnicodeDecodeError as exc:
-        raise UsageError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    return parse_mission(text, str(path), robot, registry=registry, base_dir=path.resolve().parent)

@@ -1,13 +1,13 @@
 """Paper module b, task description: the task language, its registry of task types, missions.
 
-    from ipc1_control.tasks import load_mission, preview
+    from missions import load_mission, preview
     mission = load_mission("examples/square.task", robot)
     result = preview(mission, robot)
 
-See docs in `ipc1_control.tasks.base` for the TaskType protocol a plugin implements.
+See docs in `missions.base` for the TaskType protocol a plugin implements.
 """
 
-from ipc1_control.tasks.base import (
+from missions.base import (
     CATEGORIES,
     CONTROL,
     MOTION,
@@ -21,9 +21,9 @@ from ipc1_control.tasks.base import (
     TaskType,
     TaskTypeBase,
 )
-from ipc1_control.tasks.mission import Mission, Repeat, Step
-from ipc1_control.tasks.parser import load_mission, parse_mission
-from ipc1_control.tasks.registry import (
+from missions.load import load_mission, parse_mission
+from missions.mission import Mission, Repeat, Step
+from missions.registry import (
     ENTRY_POINT_GROUP,
     Registry,
     builtin_registry,

@@ -16,13 +16,12 @@ import re
 from collections.abc import Iterable, Iterator
 from functools import lru_cache
 from importlib.metadata import entry_points
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from ipc1_control.tasks.base import CATEGORIES, TaskType
+from missions.base import CATEGORIES, TaskType
+from missions.builtin import builtin_types
+from missions.parser import MissionParser
 from omnilab.errors import ConfigError
-
-if TYPE_CHECKING:
-    from ipc1_control.tasks.parser import MissionParser
 
 ENTRY_POINT_GROUP = "omnilab.tasks"
 RESERVED = frozenset({"start", "repeat", "end", "statement"})
@@ -105,8 +104,6 @@ class Registry:
     def parser(self) -> MissionParser:
         """The parser for the current set of types (built once, rebuilt after a registration)."""
         if self._parser is None:
-            from ipc1_control.tasks.parser import MissionParser
-
             self._parser = MissionParser(self)
         return self._parser
 
@@ -146,8 +143,6 @@ def _instances(obj: Any, origin: str) -> list[TaskType]:
 
 def builtin_registry() -> Registry:
     """A fresh registry with only the built-in task types."""
-    from ipc1_control.tasks.builtin import builtin_types
-
     return Registry(builtin_types())
 
 

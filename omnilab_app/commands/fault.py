@@ -11,9 +11,9 @@ import argparse
 import json
 import time
 
-from omnilab.cli import add_robot_options
 from omnilab.errors import RunFailed, UsageError
 from omnilab.robot import load_robot
+from omnilab_app.cli import add_robot_options
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

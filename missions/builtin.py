@@ -12,9 +12,20 @@ import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
-from ipc1_control.tasks.base import (
+from missions import planning
+from missions.actions import (
+    Action,
+    Hold,
+    Motion,
+    ReplayTaught,
+    SensorControl,
+    SetOdometer,
+    StartRecording,
+    StopRecording,
+)
+from missions.base import (
     CONTROL,
     MOTION,
     RECORD,
@@ -31,7 +42,7 @@ from omnilab.geometry import Pose2D, wrap_angle
 from omnilab.robot import Robot
 
 if TYPE_CHECKING:
-    from ipc1_control.planning import Plan
+    from missions.planning import Plan
 
 # Below this an arc's radius is zero [m]: a 1 um circle is a typo, not an intention.
 MIN_ARC_RADIUS_M = 1e-6
@@ -176,6 +187,9 @@ class PoseType(TaskTypeBase):
     def apply(self, task: SetPose, ctx: PlanContext) -> PlanContext:
         return ctx.replace(pose=task.pose)
 
+    def act(self, task: SetPose, ctx: PlanContext) -> SetOdometer:
+        return SetOdometer(task.pose)
+
 
 # --- motion -------------------------------------------------------------------------------------
 
@@ -232,12 +246,6 @@ class TeachReplay(Task):
     path: str | None = None  # teach file as written; None: the points taught in this session
 
 
-def _planning() -> Any:
-    from ipc1_control import planning
-
-    return planning
-
-
 class LineToType(TaskTypeBase):
     name = "line_to"
     grammar = 'line_to: "line" "to" NUMBER NUMBER'
@@ -249,7 +257,7 @@ class LineToType(TaskTypeBase):
         return LineTo(x, y)
 
     def plan(self, task: LineTo, ctx: PlanContext) -> Plan:
-        return _planning().plan_line(ctx.pose, (task.x_m, task.y_m), ctx.limits, ctx.period_s)
+        return planning.plan_line(ctx.pose, (task.x_m, task.y_m), ctx.limits, ctx.period_s)
 
 
 class LineByType(TaskTypeBase):
@@ -264,7 +272,7 @@ class LineByType(TaskTypeBase):
 
     def plan(self, task: LineBy, ctx: PlanContext) -> Plan:
         goal = (ctx.pose.x_m + task.dx_m, ctx.pose.y_m + task.dy_m)
-        return _planning().plan_line(ctx.pose, goal, ctx.limits, ctx.period_s)
+        return planning.plan_line(ctx.pose, goal, ctx.limits, ctx.period_s)
 
 
 class MoveType(TaskTypeBase):
@@ -283,7 +291,7 @@ class MoveType(TaskTypeBase):
             ctx.pose.x_m + c * task.forward_m - s * task.left_m,
             ctx.pose.y_m + s * task.forward_m + c * task.left_m,
         )
-        return _planning().plan_line(ctx.pose, goal, ctx.limits, ctx.period_s)
+        return planning.plan_line(ctx.pose, goal, ctx.limits, ctx.period_s)
 
 
 class RotateType(TaskTypeBase):
@@ -296,7 +304,7 @@ class RotateType(TaskTypeBase):
         return Rotate(math.radians(args.number(0)))
 
     def plan(self, task: Rotate, ctx: PlanContext) -> Plan:
-        return _planning().plan_rotate(ctx.pose, task.delta_rad, ctx.limits, ctx.period_s)
+        return planning.plan_rotate(ctx.pose, task.delta_rad, ctx.limits, ctx.period_s)
 
 
 class RotateToType(TaskTypeBase):
@@ -310,7 +318,7 @@ class RotateToType(TaskTypeBase):
 
     def plan(self, task: RotateTo, ctx: PlanContext) -> Plan:
         delta = wrap_angle(task.heading_rad - ctx.pose.heading_rad)
-        return _planning().plan_rotate(ctx.pose, delta, ctx.limits, ctx.period_s)
+        return planning.plan_rotate(ctx.pose, delta, ctx.limits, ctx.period_s)
 
 
 class GoToType(TaskTypeBase):
@@ -324,7 +332,7 @@ class GoToType(TaskTypeBase):
         return GoTo(x, y, wrap_angle(math.radians(h)))
 
     def plan(self, task: GoTo, ctx: PlanContext) -> Plan:
-        return _planning().plan_line(
+        return planning.plan_line(
             ctx.pose, (task.x_m, task.y_m), ctx.limits, ctx.period_s, heading_rad=task.heading_rad
         )
 
@@ -348,7 +356,7 @@ class ArcType(TaskTypeBase):
         return Arc(dx, dy, math.radians(sweep_deg), rotate=args.has("arc_rotate"))
 
     def plan(self, task: Arc, ctx: PlanContext) -> Plan:
-        return _planning().plan_arc(
+        return planning.plan_arc(
             ctx.pose,
             (task.center_dx_m, task.center_dy_m),
             task.sweep_rad,
@@ -375,7 +383,7 @@ class TeachReplayType(TaskTypeBase):
 
     def plan(self, task: TeachReplay, ctx: PlanContext) -> Sequence[Plan] | None:
         """Plans through the taught points; None when they are not known yet (taught later)."""
-        from ipc1_control.tasks.teach import load_teach_points
+        from missions.teach import load_teach_points
 
         if task.path is None:
             return None
@@ -384,10 +392,18 @@ class TeachReplayType(TaskTypeBase):
             return None
         return plan_through(load_teach_points(file), ctx)
 
+    def act(self, task: TeachReplay, ctx: PlanContext) -> ReplayTaught | Motion:
+        """The session's points (IPC-1 has them), or the file's, which must be there by now."""
+        if task.path is None:
+            return ReplayTaught()
+        plans = self.plan(task, ctx)
+        if not plans:
+            raise task.error(f"teach file '{task.path}' not found or empty")
+        return Motion(plans)
+
 
 def plan_through(points: Sequence[Pose2D], ctx: PlanContext) -> list[Plan]:
     """One goto-style line per taught pose, skipping poses the robot is already at."""
-    planning = _planning()
     plans: list[Plan] = []
     here = ctx.pose
     for p in points:
@@ -430,7 +446,7 @@ class WaitType(TaskTypeBase):
         return Wait(s)
 
     def plan(self, task: Wait, ctx: PlanContext) -> Plan:
-        return _planning().plan_wait(ctx.pose, task.seconds, ctx.period_s)
+        return planning.plan_wait(ctx.pose, task.seconds, ctx.period_s)
 
 
 class PauseType(TaskTypeBase):
@@ -441,6 +457,9 @@ class PauseType(TaskTypeBase):
 
     def build(self, args: Args) -> Task:
         return Pause()
+
+    def act(self, task: Pause, ctx: PlanContext) -> Hold:
+        return Hold("pause task")
 
 
 # --- sensor control -----------------------------------------------------------------------------
@@ -489,6 +508,11 @@ class SonarType(TaskTypeBase):
                 raise args.error(i, f"sonar {index} is listed twice")
             seen.append(index)
         return SonarSwitch(on, tuple(seen))
+
+    def act(self, task: SonarSwitch | SonarPeriod, ctx: PlanContext) -> SensorControl:
+        if isinstance(task, SonarPeriod):
+            return SensorControl(period_s=task.period_s)
+        return SensorControl(on=task.sensors) if task.on else SensorControl(off=task.sensors)
 
 
 def _check_sonar_period(args: Args, ms: float, robot: Robot) -> float:
@@ -539,6 +563,11 @@ class RecordType(TaskTypeBase):
         if not path:
             raise args.error(0, "expected a recording file name, got an empty string")
         return RecordStart(path)
+
+    def act(self, task: RecordStart | RecordStop, ctx: PlanContext) -> Action:
+        if isinstance(task, RecordStart):
+            return StartRecording(ctx.resolve(task.path))
+        return StopRecording()
 
 
 BUILTIN_TYPES: tuple[type[TaskTypeBase], ...] = (

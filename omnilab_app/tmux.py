@@ -1,10 +1,10 @@
 """Drive `omnilab up` in a detached tmux session as a person at a terminal would.
 
-Used by tests/test_tui_tmux.py and to make the README's live screenshot
-(`python -m tui.tmux --screenshot docs/images/console-live.svg`). Each `Tmux` runs its own tmux
-server on a private socket (`-L omnilab-test-<pid>`, no config file), so a user's tmux sessions
-are never seen or touched; `close()` kills only that server. Keys go in with `send-keys`, the
-screen comes back as plain text with `capture-pane`, so what is asserted is what a user reads.
+Used by tests/test_tui_tmux.py and to make the README's live screenshot (`python -m omnilab_app.tmux
+--screenshot docs/images/console-live.svg`). Each `Tmux` runs its own tmux server on a private
+socket (`-L omnilab-test-<pid>`, no config file), so a user's tmux sessions are never seen or
+touched; `close()` kills only that server. Keys go in with `send-keys`, the screen comes back as
+plain text with `capture-pane`, so what is asserted is what a user reads.
 """
 
 from __future__ import annotations
@@ -157,7 +157,7 @@ def up_argv(run_dir: Path, overrides: Sequence[str], extra: Sequence[str] = ()) 
     return [
         sys.executable,
         "-m",
-        "omnilab.cli",
+        "omnilab_app.cli",
         "up",
         "--run-dir",
         str(run_dir),
@@ -171,7 +171,7 @@ def up_argv(run_dir: Path, overrides: Sequence[str], extra: Sequence[str] = ()) 
 def make_screenshot(target: Path, work: Path) -> None:
     """The README's live screenshot: jog a little, start square.task, put G's box in the first
     side so the robot pauses before it, save the console's SVG (ctrl+s) and copy it to target."""
-    from omnilab.launcher import loopback_overrides
+    from omnilab_app.launcher import loopback_overrides
     from tui.screens import task_files
 
     work.mkdir(parents=True, exist_ok=True)

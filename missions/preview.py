@@ -12,10 +12,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from ipc1_control.planning import Plan
-from ipc1_control.tasks.base import MOTION, RECORD, SENSOR, SETTING, PlanContext, Task, fmt
-from ipc1_control.tasks.mission import Mission
-from ipc1_control.tasks.registry import Registry, default_registry
+from missions.base import MOTION, RECORD, SENSOR, SETTING, PlanContext, Task, fmt
+from missions.mission import Mission
+from missions.planning import Plan
+from missions.registry import Registry, default_registry
 from omnilab.errors import UsageError
 from omnilab.geometry import Pose2D
 from omnilab.robot import Robot
@@ -185,7 +185,7 @@ def _note(task: Task, category: str, plans: Sequence[Plan], task_type: object) -
 
 
 def _setting_note(task: Task) -> str:
-    from ipc1_control.tasks import builtin as b
+    from missions import builtin as b
 
     match task:
         case b.SetSpeed():

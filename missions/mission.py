@@ -10,10 +10,10 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from ipc1_control.tasks.base import Task
+from missions.base import Task
 
 if TYPE_CHECKING:
-    from ipc1_control.tasks.registry import Registry
+    from missions.registry import Registry
 
 
 @dataclass(frozen=True)

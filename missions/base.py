@@ -20,7 +20,8 @@ from omnilab.geometry import Pose2D
 from omnilab.robot import Robot
 
 if TYPE_CHECKING:
-    from ipc1_control.planning import MotionLimits, Plan
+    from missions.actions import Action
+    from missions.planning import MotionLimits, Plan
 
 # What a task is for, so the executor and the preview know what to do with it.
 MOTION = "motion"  # planned into Plans and driven
@@ -134,7 +135,7 @@ class PlanContext:
         cls, robot: Robot, pose: Pose2D | None = None, base_dir: Path | None = None
     ) -> PlanContext:
         """The context at the start of a mission: the robot's default limits, pose at the origin."""
-        from ipc1_control.planning import MotionLimits
+        from missions.planning import MotionLimits
 
         return cls(
             robot=robot,
@@ -171,6 +172,10 @@ class TaskType(Protocol):
     - `plan(task, ctx)`: for motion types, one Plan or a sequence of Plans run in order, starting
       at `ctx.pose`; None for the others.
     - `apply(task, ctx)`: the planning context after this task (settings change it).
+    - `act(task, ctx)` (optional; `TaskTypeBase` has it): what IPC-1 does when it runs the task,
+      one of `missions.actions` (a hold, a sensor control, a recording, a pose set, a motion
+      known only at run time), or None to drive what `plan` gives. The mission runner acts on
+      that, never on the task's class, so a plugin of any category runs like a built-in.
     """
 
     name: str
@@ -203,6 +208,9 @@ class TaskTypeBase:
 
     def apply(self, task: Any, ctx: PlanContext) -> PlanContext:
         return ctx
+
+    def act(self, task: Any, ctx: PlanContext) -> Action | None:
+        return None
 
 
 def fmt(value: float) -> str:

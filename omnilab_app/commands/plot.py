@@ -24,7 +24,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from omnilab.analysis import plot_recording
+    from omnilab_app.analysis import plot_recording
 
     for name in args.only:
         if name not in FIGURE_NAMES:

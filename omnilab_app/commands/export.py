@@ -13,7 +13,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from omnilab.analysis import export_csv
+    from omnilab_app.analysis import export_csv
 
     for path in export_csv(args.recording, args.csv):
         print(path)

@@ -43,7 +43,6 @@ import math
 import struct
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -51,27 +50,30 @@ import numpy as np
 
 from ipc1_control.commands import CommandError, parse_command
 from ipc1_control.executive import PRIO_SENSOR, Controller, make_scheduler
-from ipc1_control.tasks.mission import Mission
 from ipc2_sonar.core import DirectPinger, SonarCore
 from link.bus import DriveCommand, DriveState
 from link.endpoint import SerialEndpoint
 from link.faults import LinkFaults, parse_link_faults
 from link.line import memory_line
-from omnilab.commands.run import LINK_KEYS
+from missions.mission import Mission
 from omnilab.errors import RunFailed, UsageError
-from omnilab.geometry import Pose2D, wrap_angle
+from omnilab.geometry import Pose2D
 from omnilab.recording import Ipc1Taps, Recorder
 from omnilab.robot import Robot
 from omnilab.runtime import Scheduler, Tick, VirtualClock
+from omnilab_app.summary import (
+    RunSummary,
+    ending_failure,
+    failure_result,
+    make_summary,
+    print_summary,
+)
 from sim.process import WorldCore
 from sim.worldfile import World
 
 RECORD_PERIOD_S = 0.01  # odometry, plan and truth into the recording (what `run --record` does)
 BOOT_MAX_S = 2.0  # longest wait for the first scans before the mission starts anyway [s]
 DEFAULT_TIMEOUT_S = 300.0  # simulated seconds before a run that has not finished fails
-EXIT_DONE = 0
-EXIT_FAILED = 1
-FAIL_EVENTS = ("task_failed", "mission_aborted", "estop")  # as commands/run.py
 
 
 def new_recorder(metadata: dict[str, str]) -> Recorder:
@@ -125,69 +127,10 @@ class MemoryDriveBus:
         return self._state
 
 
-@dataclass
-class RunSummary:
-    """The end of a run, with the fields of `omnilab run`'s summary (commands/run.py) plus the
-    virtual clock's own: simulated and wall time, the speed-up, the seed, the exit code."""
-
-    completed: bool
-    result: str  # why it ended: "mission completed", "estop: ...", "timeout: ..."
-    task_file: str
-    duration_s: float | None  # from mission_start to the end, simulated [s]
-    odometer: dict[str, float]  # IPC-1's odometer at the end {x [m], y [m], heading [rad]}
-    truth: dict[str, float]  # the world's ground truth at the end
-    difference: dict[str, float]  # odometer - truth {x_m, y_m, distance_m, heading_rad}
-    distance_m: float  # odometer path length [m]
-    pauses: int
-    replans: int
-    estops: int
-    link: dict[str, dict[str, Any]]  # role -> state and counters of that end of the line
-    run_dir: str | None = None
-    record: str | None = None
-    virtual: bool = True
-    simulated_s: float = 0.0  # all simulated time, start-up included [s]
-    wall_s: float = 0.0  # wall-clock time of the same [s]
-    speedup: float = 0.0  # simulated_s / wall_s
-    seed: int | None = None
-    faults: str = ""
-    exit_code: int = EXIT_FAILED
-    recording_dropped: int = 0
-    events: list[dict[str, Any]] = field(default_factory=list)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready, as summary.json (events left out: they are in the recording)."""
-        out = dataclasses.asdict(self)
-        out.pop("events")
-        return out
-
-    def text(self) -> str:
-        """A few lines for logs and tests (the command line prints run.py's table)."""
-        o, t, d = self.odometer, self.truth, self.difference
-        lines = [
-            f"{'completed' if self.completed else 'NOT completed'}: {self.result}",
-            f"simulated {self.simulated_s:.2f} s in {self.wall_s:.2f} s wall: "
-            f"{self.speedup:.1f}x real time (virtual clock)",
-            f"odometer x {o['x']:+.4f} m, y {o['y']:+.4f} m, heading "
-            f"{math.degrees(o['heading']):+.2f} deg",
-            f"truth    x {t['x']:+.4f} m, y {t['y']:+.4f} m, heading "
-            f"{math.degrees(t['heading']):+.2f} deg",
-            f"odometer - truth {d['distance_m'] * 1000:.1f} mm, "
-            f"{math.degrees(d['heading_rad']):+.2f} deg; distance {self.distance_m:.3f} m",
-            f"pauses {self.pauses}, replans {self.replans}, e-stops {self.estops}",
-        ]
-        for role, stats in self.link.items():
-            lines.append(f"link at {role}: " + ", ".join(f"{k} {v}" for k, v in stats.items()))
-        return "\n".join(lines)
-
-
 def _seeds(seed: int | None) -> tuple[int, int, int]:
     """Independent seeds for the sonar noise and the two endpoints, from the run's one seed."""
     a, b, c = np.random.SeedSequence(seed or 0).generate_state(3, dtype=np.uint64)
     return int(a) >> 1, int(b), int(c)
-
-
-def _pose_dict(x_m: float, y_m: float, heading_rad: float) -> dict[str, float]:
-    return {"x": float(x_m), "y": float(y_m), "heading": float(heading_rad)}
 
 
 class VirtualRun:
@@ -497,53 +440,41 @@ class VirtualRun:
         c = self.controller
         status = c.mission.status()
         completed = status["state"] == "done" and not reason
-        kinds = [e["event"] for e in self.events]
         if not reason:
             refused = [r for r in self._replies if not r.get("ok", True)]
-            ending = next((e for e in self.events if e["event"] in FAIL_EVENTS), None)
+            ending = ending_failure(self.events)
             if refused:
                 reason = f"IPC-1 refused the mission: {refused[-1].get('reason')}"
             elif completed:
                 reason = "mission completed"
             elif ending is not None:
-                why = ending.get("message") or ending.get("reason") or ending["event"]
-                reason = f"{ending['event']}: {why}"
+                reason = failure_result(ending)
             else:
                 reason = f"mission {status['state']}: {status['message'] or status['state']}"
         pose = c.system.pose
         tr = self.world.plant.truth()
-        dx, dy = pose.x_m - tr.x, pose.y_m - tr.y
         t_start = next((float(e["t"]) for e in self.events if e["event"] == "mission_start"), None)
         simulated_s = self.ticks * self.dt_s
-        stats = {"ipc1": self.ipc1_link.stats.to_dict(), "ipc2": self.ipc2_link.stats.to_dict()}
-        return RunSummary(
+        return make_summary(
             completed=completed,
             result=reason,
             task_file=str(c.mission.mission.source if c.mission.mission else ""),
             duration_s=None if t_start is None else self.clock.now() - t_start,
-            odometer=_pose_dict(pose.x_m, pose.y_m, pose.heading_rad),
-            truth=_pose_dict(tr.x, tr.y, tr.heading),
-            difference={
-                "x_m": dx,
-                "y_m": dy,
-                "distance_m": math.hypot(dx, dy),
-                "heading_rad": wrap_angle(pose.heading_rad - tr.heading),
-            },
+            odometer=(pose.x_m, pose.y_m, pose.heading_rad),
+            truth=(tr.x, tr.y, tr.heading),
             distance_m=c.odometer.distance_m,
-            pauses=kinds.count("pause"),
-            replans=max(kinds.count("replan"), c.mission.replans),
-            estops=kinds.count("estop"),
-            link={
-                role: {k: s[k] for k in ("state", *LINK_KEYS) if k in s}
-                for role, s in sorted(stats.items())
+            events=self.events,
+            mission_replans=c.mission.replans,
+            link_stats={
+                "ipc1": self.ipc1_link.stats.to_dict(),
+                "ipc2": self.ipc2_link.stats.to_dict(),
             },
+            virtual=True,
             simulated_s=simulated_s,
             wall_s=wall_s,
             speedup=simulated_s / wall_s if wall_s > 0 else math.inf,
             seed=self.seed,
             faults="" if self.faults == LinkFaults() else self.faults.text(),
-            exit_code=EXIT_DONE if completed else EXIT_FAILED,
-            events=list(self.events),
         )
 
 
@@ -594,8 +525,6 @@ def run_cli(args: Any, robot: Robot, faults: LinkFaults | None) -> int:
     """`omnilab run TASKFILE --virtual`: the same options, summary, files and exit codes as the
     real run (commands/run.py), with --timeout in simulated seconds; exit 0 done, RunFailed (1)
     otherwise. The summary table gets one more line: the speed-up over real time."""
-    from omnilab.commands.run import print_summary
-    from omnilab.errors import RunFailed
     from sim.worldfile import load_world
 
     world = load_world(args.world)
@@ -613,13 +542,8 @@ def run_cli(args: Any, robot: Robot, faults: LinkFaults | None) -> int:
         metadata={"source": "omnilab run --virtual", "task": str(args.taskfile)},
     )
     summary.run_dir = str(run_dir)
-    data = summary.to_dict()
-    (run_dir / "summary.json").write_text(json.dumps(data, indent=2) + "\n")
-    print_summary(data)
-    print(
-        f"virtual clock: {summary.simulated_s:.2f} s simulated in {summary.wall_s:.2f} s wall, "
-        f"{summary.speedup:.1f}x real time (seed {summary.seed})"
-    )
+    (run_dir / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2) + "\n")
+    print_summary(summary)
     if not summary.completed:
         raise RunFailed(summary.result)
     return 0

@@ -81,7 +81,7 @@ class ProcessGroup:
 
     def start_omnilab(self, name: str, args: Sequence[str]) -> Child:
         """Start `omnilab ARGS...` with this interpreter, logging to LOG_DIR/NAME.log."""
-        return self.start(name, [sys.executable, "-m", "omnilab.cli", *args])
+        return self.start(name, [sys.executable, "-m", "omnilab_app.cli", *args])
 
     def start(self, name: str, argv: Sequence[str]) -> Child:
         if name in self.children and self.children[name].alive():

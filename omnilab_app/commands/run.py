@@ -35,25 +35,20 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from omnilab.cli import add_robot_options
 from omnilab.errors import RunFailed, UsageError
+from omnilab_app.cli import add_robot_options
+from omnilab_app.summary import (
+    FAIL_EVENTS,
+    RunSummary,
+    ending_failure,
+    failure_result,
+    make_summary,
+    print_summary,
+)
 
 ORDER = ("world", "ipc2", "ipc1")
 COMMAND = {"world": "sim", "ipc2": "ipc2", "ipc1": "ipc1"}
-FAIL_EVENTS = ("estop", "task_failed", "mission_aborted")  # most telling first
 RECORD_TRUTH_PERIOD_S = 0.01
-LINK_KEYS = (
-    "frames_good",
-    "crc_errors",
-    "framing_errors",
-    "gaps",
-    "lost_frames",
-    "duplicates",
-    "reordered",
-    "resyncs",
-    "retransmits",
-    "commands_failed",
-)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -92,7 +87,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--virtual",
         action="store_true",
         help="all three hosts in this process on the virtual clock: deterministic, faster "
-        "than real time; --timeout in simulated seconds (omnilab/virtual.py)",
+        "than real time; --timeout in simulated seconds (omnilab_app/virtual.py)",
     )
 
 
@@ -101,10 +96,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def _check_inputs(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     """(robot, mission, faults) or a UsageError naming what is wrong; nothing started yet."""
-    from ipc1_control.tasks import load_mission
     from link.faults import parse_link_faults
-    from omnilab.launcher import loopback_overrides
+    from missions import load_mission
     from omnilab.robot import load_robot
+    from omnilab_app.launcher import loopback_overrides
 
     if args.timeout <= 0 or not math.isfinite(args.timeout):
         raise UsageError(f"--timeout must be a positive number of seconds, got {args.timeout}")
@@ -136,7 +131,7 @@ def _check_inputs(args: argparse.Namespace) -> tuple[Any, Any, Any]:
                 else replace(faults.down, seed=args.seed + 1),
             )
     if args.record:
-        from ipc1_control.tasks.builtin import RecordStart
+        from missions.builtin import RecordStart
 
         target = Path(args.record)
         if target.exists() and target.is_dir():
@@ -172,7 +167,7 @@ class Run:
     """The live state of one headless run: children, Zenoh, what was seen."""
 
     def __init__(self, args: argparse.Namespace, robot: Any, run_dir: Path):
-        from omnilab.launcher import ProcessGroup
+        from omnilab_app.launcher import ProcessGroup
 
         self.args = args
         self.robot = robot
@@ -204,7 +199,7 @@ class Run:
             self.group.start_omnilab(name, child_args(name, self.args))
 
     def connect(self) -> None:
-        from ipc1_control.client import Ipc1Client
+        from link.client import Ipc1Client
         from link.keys import Keys
         from link.session import open_session
 
@@ -401,9 +396,7 @@ def wait_mission(run: Run, timeout_s: float) -> tuple[bool, str, dict[str, Any]]
                 return True, "mission completed", _final_report(run, event)
             if kind in FAIL_EVENTS:
                 event = _worst_failure(run, seen - len(new) + i)
-                kind = event.get("event")
-                why = event.get("message") or event.get("reason") or kind
-                return False, f"{kind}: {why}", _final_report(run, event)
+                return False, failure_result(event), _final_report(run, event)
         report = run.client.status() or {}
         state = report.get("mission", {}).get("state")
         if state in ("done", "failed", "aborted"):  # an event missed: the report says it too
@@ -415,15 +408,12 @@ def wait_mission(run: Run, timeout_s: float) -> tuple[bool, str, dict[str, Any]]
 
 
 def _worst_failure(run: Run, first: int, settle_s: float = 0.3) -> dict[str, Any]:
-    """The failure to report, from the events after index `first` within `settle_s`.
-
-    An e-stop aborts the mission first and then announces itself (executive.trigger_estop), so
-    the first failing event is not the cause: e-stop wins over task_failed over mission_aborted.
-    """
+    """The failure to report (`ending_failure`) among the events from index `first` on, after
+    `settle_s` for the e-stop that announces itself after the abort it causes."""
     time.sleep(settle_s)
     with run._lock:
-        tail = [e for e in run.events[first:] if e.get("event") in FAIL_EVENTS]
-    return min(tail, key=lambda e: FAIL_EVENTS.index(str(e.get("event"))))
+        tail = run.events[first:]
+    return dict(ending_failure(tail) or tail[0])
 
 
 def _final_report(run: Run, event: dict[str, Any]) -> dict[str, Any]:
@@ -437,96 +427,41 @@ def _final_report(run: Run, event: dict[str, Any]) -> dict[str, Any]:
     return report
 
 
+def _xyh(pose: dict[str, Any]) -> tuple[float, float, float]:
+    """(x, y, heading) of a JSON pose; NaN for what is missing (IPC-1 gave no report)."""
+    x, y, h = (float(pose.get(k, math.nan)) for k in ("x", "y", "heading"))
+    return x, y, h
+
+
 def summarize(
     run: Run, completed: bool, why: str, report: dict[str, Any], t_start: float | None
-) -> dict[str, Any]:
+) -> RunSummary:
     from link.zenoh_wire import query_stats
 
     with run._lock:
         events = list(run.events)
-    kinds = [e.get("event") for e in events]
-    end_t = float(report.get("t", 0.0))
-    pose = report.get("pose", {})
-    truth = run.truth or {}
-    dx = float(pose.get("x", math.nan)) - float(truth.get("x", math.nan))
-    dy = float(pose.get("y", math.nan)) - float(truth.get("y", math.nan))
-    dh = math.remainder(
-        float(pose.get("heading", math.nan)) - float(truth.get("heading", math.nan)), 2 * math.pi
+    pose, truth = report.get("pose", {}), run.truth or {}
+    return make_summary(
+        completed=completed,
+        result=why,
+        task_file=str(run.args.taskfile),
+        duration_s=float(report.get("t", 0.0)) - t_start if t_start is not None else None,
+        odometer=_xyh(pose),
+        truth=_xyh(truth),
+        distance_m=float(report.get("odometer", {}).get("distance_m", math.nan)),
+        events=events,
+        mission_replans=int(report.get("mission", {}).get("replans") or 0),
+        link_stats=query_stats(run.session, run.keys, timeout_s=0.5),
+        run_dir=str(run.run_dir),
+        record=str(Path(run.args.record).resolve()) if run.args.record else None,
+        faults=run.args.faults or "",
     )
-    mission = report.get("mission", {})
-    link_stats = query_stats(run.session, run.keys, timeout_s=0.5)
-    return {
-        "completed": completed,
-        "result": why,
-        "task_file": str(run.args.taskfile),
-        "duration_s": end_t - t_start if t_start is not None else None,
-        "odometer": {k: pose.get(k) for k in ("x", "y", "heading")},
-        "truth": {k: truth.get(k) for k in ("x", "y", "heading")},
-        "difference": {
-            "x_m": dx,
-            "y_m": dy,
-            "distance_m": math.hypot(dx, dy),
-            "heading_rad": dh,
-        },
-        "distance_m": report.get("odometer", {}).get("distance_m"),
-        "pauses": kinds.count("pause"),
-        "replans": max(kinds.count("replan"), int(mission.get("replans") or 0)),
-        "estops": kinds.count("estop"),
-        "link": {
-            role: {k: s.get(k) for k in ("state", *LINK_KEYS) if k in s}
-            for role, s in sorted(link_stats.items())
-        },
-        "run_dir": str(run.run_dir),
-        "record": str(Path(run.args.record).resolve()) if run.args.record else None,
-    }
-
-
-def print_summary(summary: dict[str, Any]) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    def num(v: Any, fmt: str) -> str:
-        return format(v, fmt) if isinstance(v, (int, float)) and math.isfinite(v) else "-"
-
-    def deg(v: Any) -> Any:
-        return math.degrees(v) if isinstance(v, (int, float)) else None
-
-    def pose(p: dict[str, Any]) -> str:
-        x, y, h = num(p.get("x"), ".4f"), num(p.get("y"), ".4f"), num(deg(p.get("heading")), ".2f")
-        return f"x {x} m, y {y} m, heading {h} deg"
-
-    d = summary["difference"]
-    table = Table(title="omnilab run", show_header=False)
-    table.add_column("what", style="bold")
-    table.add_column("value")
-    style = "green" if summary["completed"] else "red"
-    table.add_row("result", f"[{style}]{summary['result']}[/{style}]")
-    table.add_row("task file", summary["task_file"])
-    table.add_row("duration", f"{num(summary['duration_s'], '.2f')} s")
-    table.add_row("odometer pose", pose(summary["odometer"]))
-    table.add_row("true pose", pose(summary["truth"]))
-    table.add_row(
-        "odometer - truth",
-        f"{num(1000 * d['distance_m'], '.1f')} mm (dx {num(1000 * d['x_m'], '.1f')}, "
-        f"dy {num(1000 * d['y_m'], '.1f')} mm), heading {num(deg(d['heading_rad']), '.2f')} deg",
-    )
-    table.add_row("distance", f"{num(summary['distance_m'], '.3f')} m")
-    table.add_row(
-        "pauses / replans / e-stops",
-        f"{summary['pauses']} / {summary['replans']} / {summary['estops']}",
-    )
-    for role, stats in summary["link"].items():
-        table.add_row(f"link at {role}", ", ".join(f"{k} {v}" for k, v in stats.items()))
-    table.add_row("logs", summary["run_dir"])
-    if summary["record"]:
-        table.add_row("recording", summary["record"])
-    Console(file=sys.stdout, width=120).print(table)
 
 
 def run(args: argparse.Namespace) -> int:
     robot, _mission, faults = _check_inputs(args)
     if args.virtual:
-        from omnilab.virtual import run_cli
+        from omnilab_app.virtual import run_cli
 
         return run_cli(args, robot, faults)
     run_dir = Path(args.run_dir or Path("runs") / time.strftime("run-%Y%m%d-%H%M%S")).resolve()
@@ -568,7 +503,7 @@ def run(args: argparse.Namespace) -> int:
         if record is not None:
             state.finish_recording(record)
         summary = summarize(state, completed, why, report, t_start)
-        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        (run_dir / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2) + "\n")
         print_summary(summary)
         if not completed:
             raise RunFailed(why)

@@ -25,10 +25,10 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from omnilab.cli import add_robot_options
 from omnilab.errors import RunFailed
-from omnilab.launcher import ProcessGroup
 from omnilab.robot import load_robot
+from omnilab_app.cli import add_robot_options
+from omnilab_app.launcher import ProcessGroup
 
 ORDER = ("world", "ipc2", "ipc1")  # IPC-2 waits for the world (--world-timeout); IPC-1 for nobody
 COMMAND = {"world": "sim", "ipc2": "ipc2", "ipc1": "ipc1"}

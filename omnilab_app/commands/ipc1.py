@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from omnilab.cli import add_robot_options
 from omnilab.robot import load_robot
+from omnilab_app.cli import add_robot_options
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

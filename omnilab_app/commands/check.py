@@ -11,13 +11,13 @@ import math
 import sys
 from typing import TYPE_CHECKING
 
-from omnilab.cli import add_robot_options
 from omnilab.errors import UsageError
 from omnilab.geometry import Pose2D
 from omnilab.robot import Robot, load_robot
+from omnilab_app.cli import add_robot_options
 
 if TYPE_CHECKING:
-    from ipc1_control.tasks.preview import Preview
+    from missions.preview import Preview
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -48,8 +48,8 @@ def start_pose(args: argparse.Namespace) -> Pose2D | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ipc1_control.tasks import load_mission
-    from ipc1_control.tasks.preview import preview
+    from missions import load_mission
+    from missions.preview import preview
 
     robot = load_robot(args.robot, args.overrides)
     failed = 0

@@ -15,13 +15,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from omnilab.cli import add_robot_options
-from omnilab.commands.check import _totals, add_start_option, start_pose
 from omnilab.errors import UsageError
 from omnilab.robot import Robot, load_robot
+from omnilab_app.cli import add_robot_options
+from omnilab_app.commands.check import _totals, add_start_option, start_pose
 
 if TYPE_CHECKING:
-    from ipc1_control.tasks.preview import Preview
+    from missions.preview import Preview
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -37,8 +37,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ipc1_control.tasks import load_mission
-    from ipc1_control.tasks.preview import preview
+    from missions import load_mission
+    from missions.preview import preview
 
     robot = load_robot(args.robot, args.overrides)
     mission = load_mission(args.file, robot)

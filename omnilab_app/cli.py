@@ -1,7 +1,7 @@
 """The `omnilab` command line.
 
-Each sub-command is a module in `omnilab.commands` with `configure(parser)` and `run(args) -> int`,
-imported only when that command runs, so `omnilab check` never loads Zenoh or pymunk. Every
+Each sub-command is a module in `omnilab_app.commands` with `configure(parser)` and `run(args) ->
+int`, imported only when that command runs, so `omnilab check` never loads Zenoh or pymunk. Every
 `OmnilabError` becomes its message on stderr and its exit code (2 for bad input, 1 for a failed
 run); nothing else is caught, so a bug still shows its traceback.
 """
@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 from omnilab.errors import OmnilabError
 
-# name -> (module under omnilab.commands, one-line help)
+# name -> (module under omnilab_app.commands, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "robot": ("robot", "validate a robot description and print its summary"),
     "fault": ("fault", "break the serial line on purpose (a fault profile), clear it, show stats"),
@@ -72,7 +72,7 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     for name, (module_name, help_text) in COMMANDS.items():
         sub = subparsers.add_parser(name, help=help_text, description=help_text)
         if name == selected:
-            module = importlib.import_module(f"omnilab.commands.{module_name}")
+            module = importlib.import_module(f"omnilab_app.commands.{module_name}")
             module.configure(sub)
             sub.set_defaults(_module=module)
     return parser
