@@ -27,10 +27,10 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from importlib import metadata
 from typing import Any, Literal, Protocol, TypeVar, runtime_checkable
 
-from omnilab.errors import ConfigError, OmnilabError
+from omnilab.errors import ConfigError
+from omnilab.plugins import PluginRegistry
 from omnilab.robot import Robot
 from omnilab.schema import load, spec
 
@@ -197,85 +197,41 @@ class PidController:
 
 # -- the registry -------------------------------------------------------------------------------
 
-_BUILTIN: dict[str, ControllerFactory] = {"pid": PidController}
-_REGISTERED: dict[str, ControllerFactory] = {}
+CONTROLLERS: PluginRegistry[ControllerFactory] = PluginRegistry(
+    ENTRY_POINT_GROUP, "servo controller", "servo.controller", {"pid": PidController}
+)
 
 
 def register_controller(name: str, factory: ControllerFactory) -> None:
     """Register a model in code (tests, notebooks); packages use the entry-point group instead."""
-    _REGISTERED[name] = factory
-
-
-def _entry_points() -> dict[str, metadata.EntryPoint]:
-    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+    CONTROLLERS.register(name, factory)
 
 
 def available_controllers() -> list[str]:
     """Every model name a robot file may select, sorted."""
-    return sorted({*_BUILTIN, *_REGISTERED, *_entry_points()})
+    return CONTROLLERS.available()
 
 
 def controller_factory(name: str, *, source: str | None = None) -> ControllerFactory:
     """Find a model by name: built-in, registered in code, or an installed entry point."""
-    if name in _REGISTERED:
-        return _REGISTERED[name]
-    if name in _BUILTIN:
-        return _BUILTIN[name]
-    eps = _entry_points()
-    if name not in eps:
-        known = ", ".join(available_controllers())
-        raise ConfigError(
-            f"unknown servo controller '{name}'; known controllers: {known} "
-            f"(packages add theirs in the entry-point group '{ENTRY_POINT_GROUP}')",
-            source=source,
-            key="servo.controller",
-        )
-    ep = eps[name]
-    try:
-        factory = ep.load()
-    except Exception as exc:  # a user's broken package: say which entry point
-        raise ConfigError(
-            f"controller '{name}' (entry point {ep.value}) failed to load: "
-            f"{type(exc).__name__}: {exc}",
-            source=source,
-            key="servo.controller",
-        ) from exc
-    if not callable(factory):
-        raise ConfigError(
-            f"controller '{name}' (entry point {ep.value}) is not a class or factory",
-            source=source,
-            key="servo.controller",
-        )
-    return factory
+    return CONTROLLERS.factory(name, source=source)
 
 
 def make_controllers(robot: Robot) -> list[Controller]:
     """One controller per wheel, as the robot description selects. Raises ConfigError."""
     name = robot.servo.controller
-    factory = controller_factory(name, source=robot.source)
     controllers: list[Controller] = []
     for index in range(robot.wheel_count):
         context = ControllerContext(robot=robot, wheel_index=index)
-        try:
-            controller = factory(robot.servo.params, context)
-        except OmnilabError:
-            raise
-        except (TypeError, ValueError, KeyError) as exc:
-            raise ConfigError(
-                f"controller '{name}' rejected its params: {type(exc).__name__}: {exc}",
-                source=robot.source,
-                key="servo.params",
-            ) from exc
-        if not (
-            callable(getattr(controller, "update", None))
-            and callable(getattr(controller, "reset", None))
-        ):
-            raise ConfigError(
-                f"controller '{name}' made a {type(controller).__name__} without "
-                "update(target_rad, measured_rad, target_velocity_rad_s, dt_s) and "
-                "reset(measured_rad)",
-                source=robot.source,
-                key="servo.controller",
-            )
+        controller = CONTROLLERS.make(
+            name,
+            robot.servo.params,
+            context,
+            source=robot.source,
+            params_key="servo.params",
+            methods=("update", "reset"),
+            signature="update(target_rad, measured_rad, target_velocity_rad_s, dt_s) and "
+            "reset(measured_rad)",
+        )
         controllers.append(controller)
     return controllers

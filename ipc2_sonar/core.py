@@ -155,7 +155,7 @@ class SonarCore:
         self.send = send
         self.scan_mode = resolve_scan_mode(scan_mode, robot)
         self.schedule = FiringSchedule.from_sonar(robot.sonar)
-        self.filters = SonarFilterBank(self.n, robot.sonar.filter)
+        self.filters = SonarFilterBank.from_robot(robot)
         self.stats = CoreStats()
         self._scan_id = 0
         self._fired_since_scan = 0  # mask of sensors fired since the last scan
@@ -298,6 +298,7 @@ class SonarCore:
             "rate_hz": [round(float(r), 3) for r in sched.rates_hz(t_s)],
             "acoustic_limit_hz": [round(float(r), 3) for r in sched.acoustic_limit_hz()],
             "filter": {
+                "model": self.filters.params.model,
                 "params": {
                     "measurement_std_m": self.filters.params.measurement_std_m,
                     "process_accel_std_m_s2": self.filters.params.process_accel_std_m_s2,

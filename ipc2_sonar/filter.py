@@ -1,6 +1,9 @@
 """The sonar filter, one per transducer: spikes rejected, a moving obstacle tracked, lost echoes
 turned into "no valid reading" instead of a stale number.
 
+It is IPC-2's extension point (`RangeFilter`, the `omnilab.sonar_filters` registry, chosen by
+`[sonar.filter] model`); the built-in `kalman` is described here.
+
 Model: the range to the nearest reflector changes at a roughly constant rate (a wall while the
 robot drives past, a box coming closer), so a constant-velocity Kalman filter on
 x = [range, range rate] with a white-noise acceleration of std `process_accel_std_m_s2`
@@ -30,13 +33,18 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
-from omnilab.robot import SonarFilter
+from omnilab.plugins import PluginRegistry
+from omnilab.robot import Robot, SonarFilter
+from omnilab.schema import load
+
+ENTRY_POINT_GROUP = "omnilab.sonar_filters"
+P = TypeVar("P")
 
 GATE_SIGMAS = 3.0  # the gate never is narrower than 3 standard deviations of the innovation
 INITIAL_RATE_STD_M_S = 1.0  # [m/s] prior on a new track's range rate: faster than the robot drives
@@ -233,12 +241,93 @@ class SonarTrack:
         }
 
 
-class SonarFilterBank:
-    """One track per transducer, sharing the robot's filter settings."""
+# -- the extension point ------------------------------------------------------------------------
 
-    def __init__(self, n_sensors: int, params: SonarFilter):
+
+@dataclass(frozen=True)
+class FilterContext:
+    """What a filter may know about the transducer it serves (fixed for the run)."""
+
+    robot: Robot
+    sensor: int  # index into robot.sonar.transducer
+
+
+class RangeFilter(Protocol):
+    """One transducer's filter on IPC-2: echoes in, readings out. Never raises, never blocks;
+    built as ``factory(settings, params, context)`` with the robot's ``[sonar.filter]`` table,
+    its ``params`` table and a `FilterContext`."""
+
+    last: Reading  # the latest reading (what the next scan sends)
+
+    def update(self, t: float, raw_m: float | None) -> Reading:
+        """This ping's range [m] (None: no echo) taken at time `t` [s]."""
+        ...
+
+    def reset(self, t: float) -> Reading:
+        """The sensor was switched off: forget everything, report no valid reading."""
+        ...
+
+    def set_params(self, settings: SonarFilter) -> None:
+        """A SENSOR_CTRL changed the settings (gate, median window, miss limit)."""
+        ...
+
+    def state(self) -> dict[str, Any]:
+        """JSON-ready figures for IPC-2's status."""
+        ...
+
+
+FilterFactory = Callable[[SonarFilter, Mapping[str, Any], FilterContext], RangeFilter]
+
+
+def load_filter_params(cls: type[P], params: Mapping[str, Any], context: FilterContext) -> P:
+    """Validate a model's params table into its frozen dataclass; errors name
+    sonar.filter.params.<key>, like every other key of the robot file."""
+    return load(cls, params, source=context.robot.source, key="sonar.filter.params")
+
+
+@dataclass(frozen=True, kw_only=True)
+class KalmanParams:
+    """``[sonar.filter] params`` of the ``kalman`` model: none (its settings are the table's)."""
+
+
+def _kalman(settings: SonarFilter, params: Mapping[str, Any], context: FilterContext) -> SonarTrack:
+    load_filter_params(KalmanParams, params, context)  # an unknown key is an error
+    return SonarTrack(context.sensor, settings)
+
+
+FILTERS: PluginRegistry[FilterFactory] = PluginRegistry(
+    ENTRY_POINT_GROUP, "sonar filter", "sonar.filter.model", {"kalman": _kalman}
+)
+
+
+def make_filters(robot: Robot) -> list[RangeFilter]:
+    """One filter per transducer, as the robot description selects. Raises ConfigError."""
+    settings = robot.sonar.filter
+    return [
+        FILTERS.make(
+            settings.model,
+            settings,
+            settings.params,
+            FilterContext(robot, i),
+            source=robot.source,
+            params_key="sonar.filter.params",
+            methods=("update", "reset", "set_params", "state"),
+            signature="update(t, raw_m), reset(t), set_params(settings) and state()",
+        )
+        for i in range(len(robot.sonar.transducer))
+    ]
+
+
+class SonarFilterBank:
+    """One filter per transducer, sharing the robot's filter settings."""
+
+    def __init__(self, filters: Sequence[RangeFilter], params: SonarFilter):
         self.params = params
-        self.tracks = [SonarTrack(i, params) for i in range(n_sensors)]
+        self.tracks = list(filters)
+
+    @classmethod
+    def from_robot(cls, robot: Robot) -> SonarFilterBank:
+        return cls(make_filters(robot), robot.sonar.filter)
 
     def update(self, sensor: int, t: float, raw_m: float | None) -> Reading:
         return self.tracks[sensor].update(t, raw_m)

@@ -208,7 +208,11 @@ class Transducer:
 
 @dataclass(frozen=True, kw_only=True)
 class SonarFilter:
-    """Per-sensor filter settings (IPC-2)."""
+    """Per-sensor filter settings (IPC-2): the model, its own params, and the settings every
+    model gets (a SENSOR_CTRL may change the gate, the median window and the miss limit)."""
+
+    model: str = spec("kalman")  # name in the omnilab.sonar_filters registry
+    params: dict[str, Any] = spec(default_factory=dict)  # the model's own, checked by it
 
     measurement_std_m: float = spec(0.02, min=0.0001, max=1.0, unit="m")
     process_accel_std_m_s2: float = spec(2.0, min=0.0, max=100.0, unit="m/s^2")

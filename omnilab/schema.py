@@ -102,8 +102,9 @@ def _load_dataclass(cls: Any, data: Any, *, source: str | Path | None, key: str)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - set(fields))
     if unknown:
+        expected = f"expected one of: {', '.join(sorted(fields))}" if fields else "expected none"
         raise ConfigError(
-            f"unknown key '{unknown[0]}'; expected one of: {', '.join(sorted(fields))}",
+            f"unknown key '{unknown[0]}'; {expected}",
             source=source,
             key=_join(key, unknown[0]),
         )

@@ -214,7 +214,7 @@ def test_unknown_controller_names_the_key_and_lists_known_ones(robot: Robot) -> 
         make_controllers(bad)
     assert info.value.key == "servo.controller"
     assert "pidd" in str(info.value)
-    assert "pid" in str(info.value).split("known controllers:")[1]
+    assert "pid" in str(info.value).split("known servo controllers:")[1]
 
 
 @pytest.fixture

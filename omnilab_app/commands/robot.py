@@ -14,10 +14,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     robot = load_robot(args.robot, args.overrides)
-    # The servo model's params belong to its plugin: building the controllers validates them.
+    # The servo model's and the sonar filter's params belong to their plugins: building the
+    # controllers and the filters validates them.
     from ipc1_control.servo import make_controllers
+    from ipc2_sonar.filter import make_filters
 
     make_controllers(robot)
+    make_filters(robot)
     print(f"{robot.name} ({robot.source}): valid")
     print(f"  body: {robot.body.mass_kg} kg, radius {robot.body.radius_m} m")
     for w in robot.wheels.wheel:
@@ -32,5 +35,6 @@ def run(args: argparse.Namespace) -> int:
     )
     print(f"  sonar: {len(robot.sonar.transducer)} transducers, {robot.sonar.max_range_m} m range")
     print(f"  servo: {robot.servo.controller} {robot.servo.params}")
+    print(f"  sonar filter: {robot.sonar.filter.model} {robot.sonar.filter.params}")
     print(f"  network: robot id {robot.network.robot_id}, {robot.network.endpoints}")
     return 0
