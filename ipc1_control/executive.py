@@ -17,7 +17,8 @@ in-process and the host (ipc1_control/host.py) wires it to Zenoh in a few lines.
 
 Why the overload check runs in servo (every tick) and not in the 200 ms report: the paper puts it in
 the report, but `overload.time_s` is 0.2 s, so checking at 200 ms could let an overload run 0.4 s;
-the check is a few numpy comparisons, cheap enough for every tick. The report only reads the trip.
+the check is plain-float arithmetic (its load estimate every 10th tick), cheap enough for every
+tick. The report only reads the trip.
 
 The 1 ms path allocates little: three-element numpy arrays, no JSON, no dicts; the report builds
 its JSON-ready dict every 200 ms only.
@@ -25,9 +26,10 @@ its JSON-ready dict every 200 ms only.
 A quiet drive bus (no new drive state for `amplifier.drive_timeout_s`, on either transport) is a
 HOLD, not an e-stop: duties zero, the servo disabled so its targets follow the last measured
 position and no PID integrates, the overload check not run (no following error builds up while
-nothing is measured), the jog halted and the mission paused (mission.py). When states come back
-the servo takes one more tick disabled on the fresh counts (targets re-synced to where the wheels
-are now, controllers reset, the odometer counts what they did meanwhile), then closes the loop.
+nothing is measured), the jog halted and the mission paused (mission.py). A state more than
+drive_timeout_s of world time after the last used is a hold too ("ipc1 late"). It ends on two
+fresh states, whose world times give the wheels' speeds: the servo lands them from there
+(`ServoLoop.land`), so the wheels never brake past the tyres' grip (docs/BUSES.md).
 """
 
 from __future__ import annotations
@@ -55,7 +57,9 @@ from ipc1_control.jog import JogController
 from ipc1_control.overload import OverloadMonitor
 from ipc1_control.servo_loop import ServoLoop
 from link.bus import DriveState
+from link.endpoint import SerialEndpoint
 from link.frames import SonarScan
+from link.line import Wire
 from missions.planning import Interpolator, Plan
 from omnilab.geometry import Pose2D, Twist
 from omnilab.robot import Robot
@@ -86,7 +90,7 @@ class DriveBus(Protocol):
 
 
 class Recorder(Protocol):
-    """The recording hook (MCAP in a later round): the executive only hands it records."""
+    """The recording hook (omnilab.recording.Recorder): the executive only hands it records."""
 
     def start(self, path: str) -> None: ...
 
@@ -114,14 +118,6 @@ class KinematicsStatus:
     @property
     def plan_done(self) -> bool:
         return self.k >= self.n
-
-
-class Refusal(Exception):
-    """A command refused before anything changed: `reason` goes back to the operator."""
-
-    def __init__(self, reason: str):
-        self.reason = reason
-        super().__init__(reason)
 
 
 def catchup_ticks(robot: Robot) -> int:
@@ -690,3 +686,37 @@ class Controller:
 
 def _is_number(v: object) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def build_ipc1(
+    robot: Robot,
+    sched: Scheduler,
+    clock: Clock,
+    wire: Wire,
+    drive: DriveBus,
+    *,
+    seed: int | None = None,
+    publish_status: Callable[[dict[str, Any]], None] = _noop_publish,
+    publish_event: Callable[[dict[str, Any]], None] = _noop_publish,
+    recorder: Recorder | None = None,
+) -> tuple[Controller, SerialEndpoint]:
+    """IPC-1 on the scheduler it is given (`make_scheduler`), from the ports it is given: its
+    end of the serial line, the drive bus, the report and event sinks, the recorder. The one
+    build for the process (host.py, Zenoh ports) and the virtual run (in-memory ports), so the
+    two cannot drift; every task and its priority is declared here and in `Controller.install`.
+    """
+    endpoint = SerialEndpoint(robot, "ipc1", wire, clock, sched, seed=seed, priority=PRIO_SENSOR)
+    controller = Controller(
+        robot,
+        drive,
+        endpoint=endpoint,
+        publish_status=publish_status,
+        publish_event=publish_event,
+        recorder=recorder,
+    )
+    controller.install(sched)
+    if recorder is not None:  # the 10 ms channels and each scan (docs/RECORDING.md)
+        from omnilab.recording import Ipc1Taps  # mcap is imported with it: only when recording
+
+        Ipc1Taps(controller, recorder, clock.now).install(sched, robot.rates.mission_period_s)
+    return controller, endpoint

@@ -27,9 +27,8 @@ from typing import IO, Any
 import zenoh
 
 from ipc1_control.commands import CommandError, parse_command, refusal
-from ipc1_control.executive import PRIO_SENSOR, Controller, Recorder, make_scheduler
+from ipc1_control.executive import Recorder, build_ipc1, make_scheduler
 from link.bus import BusError, DriveCommand, DriveState, decode_drive_state, encode_drive_command
-from link.endpoint import SerialEndpoint
 from link.keys import Keys
 from link.session import close_all, open_session
 from link.zenoh_wire import LinkControl, ZenohWire
@@ -167,10 +166,6 @@ def run_ipc1(
     try:
         wire = ZenohWire(session, keys, "ipc1")  # declares the liveliness token alive/ipc1
         closers.append(wire)
-        endpoint = SerialEndpoint(robot, "ipc1", wire, clock, sched, priority=PRIO_SENSOR)
-        endpoint.on_state_change = lambda state, reason: say(f"link {state}: {reason}")
-        link = LinkControl(session, keys, endpoint)
-        closers.append(link)
         drive = open_drive_bus(robot, session, keys)
         closers.append(drive)
         status_pub = session.declare_publisher(keys.ipc1_status)
@@ -181,19 +176,19 @@ def run_ipc1(
             events_pub.put(json.dumps(record))
             say(f"event {record['event']}: " + json.dumps(record))
 
-        controller = Controller(
+        controller, endpoint = build_ipc1(
             robot,
+            sched,
+            clock,
+            wire,
             drive,
-            endpoint=endpoint,
             publish_status=lambda report: status_pub.put(json.dumps(report)),
             publish_event=publish_event,
             recorder=recorder,
         )
-        controller.install(sched)
-        if recorder is not None:  # the 10 ms channels and each scan (docs/RECORDING.md)
-            from omnilab.recording import Ipc1Taps
-
-            Ipc1Taps(controller, recorder, clock.now).install(sched, robot.rates.mission_period_s)
+        endpoint.on_state_change = lambda state, reason: say(f"link {state}: {reason}")
+        link = LinkControl(session, keys, endpoint)
+        closers.append(link)
 
         def on_cmd(query: zenoh.Query) -> None:
             payload = query.payload.to_bytes() if query.payload is not None else b""

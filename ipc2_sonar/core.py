@@ -22,8 +22,11 @@ from typing import Any, Protocol
 
 from ipc2_sonar.filter import Reading, SonarFilterBank
 from ipc2_sonar.schedule import Firing, FiringSchedule, check_groups
+from link.endpoint import SerialEndpoint
 from link.frames import MAX_RANGE_MM, NO_ECHO_MM, AckStatus, SensorCtrl, SonarScan
+from link.line import Wire
 from omnilab.robot import Robot, SonarFilter
+from omnilab.runtime import Clock, Scheduler, Tick
 
 SCAN_FRAME_BYTES = 39  # encoded SONAR_SCAN of 8 sensors: 37-byte body + COBS byte + 0x00
 SCAN_MODES = ("group", "cycle", "auto")
@@ -326,3 +329,37 @@ def _filter_params(current: SonarFilter, ctrl: SensorCtrl) -> SonarFilter | None
     return replace(
         current, gate_m=gate_m, max_misses=ctrl.max_misses, median_window=ctrl.median_window
     )
+
+
+PRIO_LINK = 5  # the serial line's receive, transmit and heartbeat tasks
+PRIO_SONAR = 10  # firing, listening windows and scans, after the line
+
+
+def build_ipc2(
+    robot: Robot,
+    sched: Scheduler,
+    clock: Clock,
+    wire: Wire,
+    pinger: Pinger,
+    *,
+    scan_mode: str = "auto",
+    seed: int | None = None,
+) -> tuple[SonarCore, SerialEndpoint]:
+    """IPC-2 on the scheduler it is given (sparse in the process: the sonar task says when it
+    next has work), from its end of the serial line and the pinger that reaches the world. The
+    one build for the process (host.py, Zenoh ports) and the virtual run (in-memory ports)."""
+    endpoint = SerialEndpoint(robot, "ipc2", wire, clock, sched, seed=seed, priority=PRIO_LINK)
+    core = SonarCore(robot, pinger, endpoint.send, scan_mode=scan_mode)
+    endpoint.on_command = lambda cmd: core.handle_ctrl(cmd, clock.now())
+
+    def sonar_task(tick: Tick) -> None:
+        core.tick(tick.t)
+
+    sched.add_periodic(
+        "sonar",
+        robot.rates.servo_period_s,
+        sonar_task,
+        priority=PRIO_SONAR,
+        next_due=core.next_due_s,
+    )
+    return core, endpoint

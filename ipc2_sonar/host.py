@@ -30,9 +30,8 @@ from typing import IO, Any
 
 import zenoh
 
-from ipc2_sonar.core import Echoes, SonarCore
+from ipc2_sonar.core import Echoes, build_ipc2
 from link.bus import BusError, decode_ping_reply, encode_ping_request
-from link.endpoint import SerialEndpoint
 from link.keys import Keys
 from link.session import close_all, open_session
 from link.zenoh_wire import LinkControl, ZenohWire
@@ -188,18 +187,13 @@ def run_ipc2(
             sched.stop()
         wire = ZenohWire(session, keys, "ipc2")  # declares the liveliness token alive/ipc2
         closers.append(wire)
-        endpoint = SerialEndpoint(robot, "ipc2", wire, clock, sched, priority=5)
+        pinger = ZenohPinger(session, keys, timeout_s=max(0.05, 2 * robot.sonar.listen_window_s))
+        core, endpoint = build_ipc2(robot, sched, clock, wire, pinger, scan_mode=scan_mode)
         link = LinkControl(session, keys, endpoint)
         closers.append(link)
-        pinger = ZenohPinger(session, keys, timeout_s=max(0.05, 2 * robot.sonar.listen_window_s))
-        core = SonarCore(robot, pinger, endpoint.send, scan_mode=scan_mode)
-        endpoint.on_command = lambda cmd: core.handle_ctrl(cmd, clock.now())
         endpoint.on_state_change = lambda state, reason: say(f"link {state}: {reason}")
         status_pub = session.declare_publisher(keys.ipc2_status)
         closers.append(status_pub)
-
-        def sonar_task(tick: Tick) -> None:
-            core.tick(tick.t)
 
         def status_task(tick: Tick) -> None:
             status_pub.put(json.dumps(status(tick.t)).encode())
@@ -211,13 +205,6 @@ def run_ipc2(
             data["scheduler"] = sched.stats.summary()
             return data
 
-        sched.add_periodic(
-            "sonar",
-            robot.rates.servo_period_s,
-            sonar_task,
-            priority=10,
-            next_due=core.next_due_s,
-        )
         sched.add_periodic("status", STATUS_PERIOD_S, status_task, priority=20, offset_ticks=1)
         say(
             f"robot '{robot.name}' id {robot.network.robot_id} on {robot.network.ipc2}: "

@@ -1,8 +1,8 @@
 """`omnilab run --virtual`: world, IPC-2 and IPC-1 in one process on one virtual clock.
 
-The three hosts keep their own code and their own `Scheduler`, exactly as their processes wire
-them (sim/process.py, ipc2_sonar/host.py, ipc1_control/host.py), with Zenoh replaced by
-in-memory hand-overs:
+Each host is built by the same function its process uses (`sim.process.build_world`,
+`ipc2_sonar.core.build_ipc2`, `ipc1_control.executive.build_ipc1`) on its own `Scheduler`, with
+Zenoh replaced by in-memory ports; nothing else is wired here:
 
 * drive bus: IPC-1's `send_duties` leaves a `DriveCommand` object where the world's physics task
   takes it (`WorldCore.tick_command`), which hands back a `DriveState` object for IPC-1's next
@@ -49,16 +49,15 @@ from typing import Any
 import numpy as np
 
 from ipc1_control.commands import CommandError, parse_command
-from ipc1_control.executive import PRIO_SENSOR, Controller, make_scheduler
-from ipc2_sonar.core import DirectPinger, SonarCore
+from ipc1_control.executive import build_ipc1, make_scheduler
+from ipc2_sonar.core import DirectPinger, build_ipc2
 from link.bus import DriveCommand, DriveState
-from link.endpoint import SerialEndpoint
 from link.faults import LinkFaults, parse_link_faults
 from link.line import memory_line
 from missions.mission import Mission
 from omnilab.errors import RunFailed, UsageError
 from omnilab.geometry import Pose2D
-from omnilab.recording import Ipc1Taps, Recorder
+from omnilab.recording import Recorder
 from omnilab.robot import Robot
 from omnilab.runtime import Scheduler, Tick, VirtualClock
 from omnilab_app.summary import (
@@ -68,7 +67,7 @@ from omnilab_app.summary import (
     make_summary,
     print_summary,
 )
-from sim.process import WorldCore
+from sim.process import WorldCore, build_world, make_world_scheduler
 from sim.worldfile import World
 
 RECORD_PERIOD_S = 0.01  # odometry, plan and truth into the recording (what `run --record` does)
@@ -93,8 +92,7 @@ class MemoryDriveBus:
     physics task takes it (`command`); `publish_state` is the world's `drive/state` put.
     """
 
-    def __init__(self, world: WorldCore):
-        self.world = world
+    def __init__(self) -> None:
         self.command: DriveCommand | None = None
         self._state: DriveState | None = None
         self._f32: dict[int, struct.Struct] = {}
@@ -125,6 +123,10 @@ class MemoryDriveBus:
 
     def latest_state(self) -> DriveState | None:
         return self._state
+
+    def exchange(self, core: WorldCore) -> None:
+        """The world's physics tick: the newest command object in, the state object out."""
+        self.publish_state(core.tick_command(self.command))
 
 
 def _seeds(seed: int | None) -> tuple[int, int, int]:
@@ -173,27 +175,12 @@ class VirtualRun:
         clock = self.clock
         timer = clock.now  # task costs on the virtual clock: reports stay deterministic
 
-        # -- the world (sim/process.py run_world, without Zenoh) --------------------------------
-        self.world = WorldCore(robot, world)
-        self.world_sched = Scheduler(clock, robot.rates.physics_period_s, timer=timer)
-        self.drive = MemoryDriveBus(self.world)
+        # -- the three hosts, each from its one build, on in-memory ports ----------------------
+        self.world_sched = make_world_scheduler(robot, clock, timer=timer)
+        self.drive = MemoryDriveBus()
+        self.world = build_world(robot, world, self.world_sched, self.drive)
         core = self.world
-
-        drive = self.drive
-
-        def physics(_tick: Tick) -> None:
-            drive.publish_state(core.tick_command(drive.command))
-
-        self.world_sched.add_periodic("physics", robot.rates.physics_period_s, physics, priority=0)
-
-        # -- the serial line ----------------------------------------------------------------------
-        wire2, wire1 = memory_line()
-
-        # -- IPC-2 (ipc2_sonar/host.py run_ipc2) --------------------------------------------------
-        self.ipc2_sched = Scheduler(clock, robot.rates.servo_period_s, timer=timer)
-        self.ipc2_link = SerialEndpoint(
-            robot, "ipc2", wire2, clock, self.ipc2_sched, seed=ipc2_seed, priority=5
-        )
+        wire2, wire1 = memory_line()  # the serial line
 
         def ping(sensor: int, _t_s: float) -> float | None:
             with core.lock:  # as the sonar/ping queryable: one consistent world per ping
@@ -201,17 +188,11 @@ class VirtualRun:
             core.counters.pings += 1
             return echo
 
+        self.ipc2_sched = Scheduler(clock, robot.rates.servo_period_s, timer=timer)
         self.pinger = DirectPinger(ping)
-        self.sonar = SonarCore(robot, self.pinger, self.ipc2_link.send, scan_mode=scan_mode)
-        sonar = self.sonar
-        self.ipc2_link.on_command = lambda cmd: sonar.handle_ctrl(cmd, clock.now())
-
-        def sonar_task(tick: Tick) -> None:
-            sonar.tick(tick.t)
-
-        self.ipc2_sched.add_periodic("sonar", robot.rates.servo_period_s, sonar_task, priority=10)
-
-        # -- IPC-1 (ipc1_control/host.py run_ipc1) ------------------------------------------------
+        self.sonar, self.ipc2_link = build_ipc2(
+            robot, self.ipc2_sched, clock, wire2, self.pinger, scan_mode=scan_mode, seed=ipc2_seed
+        )
         self.task_errors: list[str] = []
         self.ipc1_sched = make_scheduler(
             robot,
@@ -221,21 +202,16 @@ class VirtualRun:
                 f"task {name} failed: {type(exc).__name__}: {exc}"
             ),
         )
-        self.ipc1_link = SerialEndpoint(
-            robot, "ipc1", wire1, clock, self.ipc1_sched, seed=ipc1_seed, priority=PRIO_SENSOR
-        )
         self.events: list[dict[str, Any]] = []
-        self.controller = Controller(
+        self.controller, self.ipc1_link = build_ipc1(
             robot,
+            self.ipc1_sched,
+            clock,
+            wire1,
             self.drive,
-            endpoint=self.ipc1_link,
+            seed=ipc1_seed,
             publish_event=self.events.append,
             recorder=recorder,
-        )
-        self.controller.install(self.ipc1_sched)
-        # The 10 ms channels and each scan, exactly as ipc1_control/host.py installs them.
-        Ipc1Taps(self.controller, recorder, clock.now).install(
-            self.ipc1_sched, robot.rates.mission_period_s
         )
 
         # The run's observer (what `omnilab run` records from outside the hosts): called from

@@ -22,7 +22,9 @@ import math
 import signal
 import sys
 import threading
+import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import FrameType
 from typing import Any, Protocol
@@ -228,8 +230,16 @@ def _num(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-class WorldDriveBus(Protocol):
-    """The drive bus as the world sees it: the newest command in, its state out, each tick."""
+class WorldDrivePort(Protocol):
+    """The drive bus as the world's physics task uses it: one exchange a tick."""
+
+    def exchange(self, core: WorldCore) -> None:
+        """The newest command in (or the watchdog's zero), one physics step, its state out."""
+        ...
+
+
+class WorldDriveBus(WorldDrivePort, Protocol):
+    """A drive bus that carries payloads (shm, Zenoh): the newest command in, its state out."""
 
     name: str  # "shm" or "zenoh", as in network.drive_bus
 
@@ -249,10 +259,19 @@ class WorldDriveBus(Protocol):
     def close(self) -> None: ...
 
 
+def exchange_payloads(bus: WorldDriveBus, core: WorldCore) -> None:
+    """One physics tick over a payload bus: a new drive/cmd payload applied, drive/state out."""
+    raw = bus.latest_command()
+    if raw is not None:
+        core.latest_cmd = raw
+    bus.publish_state(core.tick())
+
+
 class ShmWorldDriveBus:
     """The world's end of the shared-memory drive bus: owns (creates, unlinks) the segment."""
 
     name = "shm"
+    exchange = exchange_payloads
 
     def __init__(self, robot: Robot):
         from link.shm_bus import ShmDriveOwner, segment_path
@@ -276,6 +295,7 @@ class ZenohWorldDriveBus:
     """`drive/cmd` in (the callback only stores the payload), `drive/state` out."""
 
     name = "zenoh"
+    exchange = exchange_payloads
 
     def __init__(self, session: Any, keys: Keys):
         import zenoh
@@ -317,6 +337,37 @@ def open_world_drive_bus(robot: Robot, session: Any, keys: Keys) -> WorldDriveBu
     return ZenohWorldDriveBus(session, keys)
 
 
+PRIO_PHYSICS = 0  # the plant steps first in each tick: everything else sees it stepped
+
+
+def make_world_scheduler(
+    robot: Robot, clock: Clock, *, timer: Callable[[], float] = time.perf_counter
+) -> Scheduler:
+    """The world's scheduler, for the process and the virtual run. The world is the hardware:
+    it must not lose time after a stall of its process, or the robot falls behind its
+    controller's plan and the servo pushes it hard (false overloads); it steps the missed ticks
+    back to back (about 80 us each) for up to half a second."""
+    return Scheduler(
+        clock,
+        robot.rates.physics_period_s,
+        max_catchup_ticks=round(0.5 / robot.rates.physics_period_s),
+        timer=timer,
+    )
+
+
+def build_world(robot: Robot, world: World, sched: Scheduler, drive: WorldDrivePort) -> WorldCore:
+    """The world on the scheduler it is given, its physics exchanging with `drive` every
+    physics period: the one build for the process (shm or Zenoh bus) and the virtual run (an
+    in-memory bus of objects)."""
+    core = WorldCore(robot, world)
+
+    def physics(_tick: Tick) -> None:
+        drive.exchange(core)
+
+    sched.add_periodic("physics", robot.rates.physics_period_s, physics, priority=PRIO_PHYSICS)
+    return core
+
+
 def run_world(
     robot: Robot,
     world: World,
@@ -335,17 +386,9 @@ def run_world(
     def say(text: str) -> None:
         print(f"[world] {text}", file=out, flush=True)
 
-    core = WorldCore(robot, world)
     keys = Keys.of(robot.network)
     say(try_realtime(REALTIME_PRIORITY))
-    # The world is the hardware: it must not lose time after a stall of its process, or the robot
-    # falls behind its controller's plan and the servo pushes it hard (false overloads). It steps
-    # the missed physics ticks back to back (about 80 us each) for up to half a second.
-    sched = Scheduler(
-        clock or WallClock(),
-        robot.rates.physics_period_s,
-        max_catchup_ticks=round(0.5 / robot.rates.physics_period_s),
-    )
+    sched = make_world_scheduler(robot, clock or WallClock())
 
     def stop(_sig: int, _frame: FrameType | None) -> None:
         sched.stop()
@@ -388,6 +431,7 @@ def run_world(
 
         drive = open_world_drive_bus(robot, session, keys)
         declared.append(drive)
+        core = build_world(robot, world, sched, drive)
         if isinstance(drive, ShmWorldDriveBus):
             if drive.reinitialised:
                 say(f"drive bus segment {drive.path} from an earlier run {drive.reinitialised}")
@@ -401,14 +445,6 @@ def run_world(
         declared.append(session.declare_queryable(keys.sim_edit, on_edit))
         token = session.liveliness().declare_token(keys.alive("world"))
         declared.append(token)
-
-        take, publish = drive.latest_command, drive.publish_state
-
-        def physics(_tick: Tick) -> None:
-            raw = take()
-            if raw is not None:
-                core.latest_cmd = raw
-            publish(core.tick())
 
         def truth(_tick: Tick) -> None:
             truth_pub.put(core.truth_payload())
@@ -433,7 +469,6 @@ def run_world(
                 f"overruns {s['overruns']}, watchdog {'on' if core.watchdog else 'off'}"
             )
 
-        sched.add_periodic("physics", robot.rates.physics_period_s, physics, priority=0)
         ping_flag = sched.add_event("sonar-pings", serve_pings, priority=1)
         sched.add_periodic("truth", robot.rates.truth_period_s, truth, priority=1)
         sched.add_periodic("sim-status", 1.0, sim_status, priority=8, offset_ticks=2)

@@ -30,7 +30,7 @@ def _duties(k: int) -> tuple[float, float, float]:
 
 def test_memory_bus_objects_equal_decoded_payloads(robot: Robot) -> None:
     wire, memory = WorldCore(robot, World(name="a")), WorldCore(robot, World(name="b"))
-    bus = MemoryDriveBus(memory)
+    bus = MemoryDriveBus()
     watchdog_ticks = math.ceil(robot.amplifier.watchdog_s / robot.rates.physics_period_s)
     quiet = range(400, 400 + watchdog_ticks + 20)  # no command: the watchdog must zero both
     seq = 0
@@ -42,7 +42,7 @@ def test_memory_bus_objects_equal_decoded_payloads(robot: Robot) -> None:
             wire.latest_cmd = encode_drive_command(DriveCommand(seq, t, _duties(k)))
             bus.send_duties(_duties(k), t)
         from_wire = decode_drive_state(wire.tick())
-        bus.publish_state(memory.tick_command(bus.command))
+        bus.exchange(memory)  # the world's physics tick on the in-memory bus
         from_memory = bus.latest_state()
         assert isinstance(from_memory, DriveState)
         assert from_memory == from_wire, f"tick {k}"
