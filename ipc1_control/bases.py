@@ -207,6 +207,24 @@ class PlanProgress:
         return 1.0 if self.periods_total <= 0 else min(1.0, self.periods_done / self.periods_total)
 
 
+@dataclass(frozen=True)
+class KinematicsStatus:
+    """What kinematics did last period: which plan and how far (read by the mission step).
+
+    Written by the kinematics task only (a new record each period), read by the mission runner
+    to know when a plan is finished.
+    """
+
+    plan_id: int = 0
+    k: int = 0  # periods of the plan executed
+    n: int = 0  # periods the plan has
+    jogging: bool = False
+
+    @property
+    def plan_done(self) -> bool:
+        return self.k >= self.n
+
+
 class PlanningWriter:
     """The writer view of the planning base."""
 

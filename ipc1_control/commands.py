@@ -30,17 +30,57 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
-from ipc1_control.bases import Mode
-from ipc1_control.jog import JogCommand
+from ipc1_control.bases import Mode, SystemBase
+from ipc1_control.jog import JogCommand, JogController
 from omnilab.errors import OmnilabError
 from omnilab.geometry import Pose2D, wrap_angle
 from omnilab.robot import Robot
 
 if TYPE_CHECKING:
-    from ipc1_control.executive import Controller
+    from ipc1_control.mission import MissionRunner
     from missions.mission import Mission
+
+
+class RecorderPort(Protocol):
+    """The recorder as the `record` command uses it."""
+
+    @property
+    def active(self) -> bool: ...
+
+    def start(self, path: str) -> None: ...
+
+    def stop(self) -> None: ...
+
+
+class CommandPorts(Protocol):
+    """What operator commands act on (the executive's Controller is one): the system base, the
+    jog, the mission runner, the teach points, the recorder, the last report, and the pose,
+    e-stop and event sinks."""
+
+    system: SystemBase
+    jog: JogController
+    mission: MissionRunner
+    teach_points: list[Pose2D]
+    last_report: dict[str, Any]
+
+    @property
+    def recorder(self) -> RecorderPort | None: ...
+
+    @property
+    def moving(self) -> bool: ...
+
+    def emit(self, event: str, t_s: float, **fields: Any) -> None: ...
+
+    def set_pose(self, pose: Pose2D) -> None: ...
+
+    def trigger_estop(
+        self, t_s: float, message: str, *, wheel: str = "", reason: str = ""
+    ) -> None: ...
+
+    def reset(self, t_s: float) -> None: ...
+
 
 MAX_POSE_M = 1e4  # a pose farther than this is a typo, not a room
 MAX_TEXT_CHARS = 1_000_000
@@ -205,7 +245,7 @@ def _parse_mission(args: Mapping[str, Any], robot: Robot) -> Mission:
 # -- stage 2: on the scheduler thread -------------------------------------------------------
 
 
-def apply_command(c: Controller, command: Command, t_s: float) -> dict[str, Any]:
+def apply_command(c: CommandPorts, command: Command, t_s: float) -> dict[str, Any]:
     """Mode checks, then the change; never raises."""
     name = command.name
     try:
@@ -221,21 +261,21 @@ def apply_command(c: Controller, command: Command, t_s: float) -> dict[str, Any]
     return out
 
 
-def _not_estop(c: Controller, what: str) -> None:
+def _not_estop(c: CommandPorts, what: str) -> None:
     if c.system.mode is Mode.ESTOP:
         raise CommandError(
             f"'{what}': e-stop is latched ({c.system.mode_reason}); send 'reset' first"
         )
 
 
-def _no_mission(c: Controller, what: str) -> None:
+def _no_mission(c: CommandPorts, what: str) -> None:
     if c.mission.running:
         raise CommandError(
             f"'{what}': a mission is running ({c.mission.phase.value}); pause or abort it first"
         )
 
 
-def _jog(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+def _jog(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     _not_estop(c, "jog")
     _no_mission(c, "jog")
     direction = JogCommand.parse(cmd.args["dir"])
@@ -243,7 +283,7 @@ def _jog(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
     return {"dir": direction.name.lower(), "speed_m_s": c.jog.speed_m_s}
 
 
-def _stop(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+def _stop(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     c.jog.stop()
     aborted = c.mission.running
     if aborted:
@@ -251,12 +291,12 @@ def _stop(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
     return {"aborted_mission": aborted}
 
 
-def _speed(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+def _speed(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     c.jog.set_speed(float(cmd.args["v"]))  # UsageError -> refusal, speed unchanged
     return {"speed_m_s": c.jog.speed_m_s}
 
 
-def _pose(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+def _pose(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     if c.mission.running:
         raise CommandError("'pose': a mission is running; the odometer is set only at rest")
     if not c.jog.at_rest or c.moving:
@@ -272,7 +312,7 @@ def _points(points: list[Pose2D]) -> list[dict[str, float]]:
     return [{"x": p.x_m, "y": p.y_m, "heading": p.heading_rad} for p in points]
 
 
-def _teach(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+def _teach(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     from missions.teach import load_teach_points, save_teach_points
 
     action = cmd.args["action"]
@@ -304,7 +344,7 @@ def _teach(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
     return {"points": _points(points)}
 
 
-def _start(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+def _start(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     _not_estop(c, "start")
     _no_mission(c, "start")
     if not c.jog.at_rest:
@@ -315,7 +355,7 @@ def _start(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
     return {"source": cmd.mission.source, "tasks": c.mission.status()["task_count"]}
 
 
-def _pause(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+def _pause(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     if not c.mission.running:
         raise CommandError("'pause': no mission is running")
     if c.mission.paused and c.mission.cause is not None and c.mission.cause.value == "operator":
@@ -324,7 +364,7 @@ def _pause(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
     return {}
 
 
-def _resume(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+def _resume(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     if not c.mission.running:
         raise CommandError("'resume': no mission is running")
     if not c.mission.paused:
@@ -333,26 +373,26 @@ def _resume(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
     return {}
 
 
-def _abort(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+def _abort(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     if not c.mission.running:
         raise CommandError("'abort': no mission is running")
     c.mission.abort(t_s, "aborted by the operator")
     return {}
 
 
-def _estop(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+def _estop(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     c.trigger_estop(t_s, "operator emergency stop", reason="operator")
     return {}
 
 
-def _reset(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+def _reset(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     if c.system.mode is not Mode.ESTOP:
         raise CommandError("'reset': not in e-stop; nothing to reset")
     c.reset(t_s)
     return {}
 
 
-def _record(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+def _record(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     rec = c.recorder
     if rec is None:
         raise CommandError("'record': recording is not available in this process")
@@ -369,7 +409,7 @@ def _record(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
     return {}
 
 
-def _status(c: Controller, cmd: Command, t_s: float) -> dict[str, Any]:
+def _status(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     return {"status": c.last_report}
 
 

@@ -40,11 +40,11 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from functools import partial
 from typing import Any, Protocol
 
 from ipc1_control.bases import (
+    KinematicsStatus,
     LinkState,
     Mode,
     PeriodDisplacement,
@@ -53,7 +53,9 @@ from ipc1_control.bases import (
     SonarReading,
     SystemBase,
 )
+from ipc1_control.commands import apply_command
 from ipc1_control.jog import JogController
+from ipc1_control.mission import MissionRunner
 from ipc1_control.overload import OverloadMonitor
 from ipc1_control.servo_loop import ServoLoop
 from link.bus import DriveState
@@ -100,24 +102,6 @@ class Recorder(Protocol):
     def active(self) -> bool: ...
 
     def write(self, channel: str, t_s: float, record: dict[str, Any]) -> None: ...
-
-
-@dataclass(frozen=True)
-class KinematicsStatus:
-    """What kinematics did last period: which plan and how far (read by the mission step).
-
-    An adapter: bases.PlanningBase has no writer slot for kinematics, whose progress the mission
-    needs to know when a plan is finished; kinematics publishes it here, read-only to the rest.
-    """
-
-    plan_id: int = 0
-    k: int = 0  # periods of the plan executed
-    n: int = 0  # periods the plan has
-    jogging: bool = False
-
-    @property
-    def plan_done(self) -> bool:
-        return self.k >= self.n
 
 
 def catchup_ticks(robot: Robot) -> int:
@@ -170,8 +154,6 @@ class Controller:
         publish_event: Callable[[dict[str, Any]], None] = _noop_publish,
         recorder: Recorder | None = None,
     ):
-        from ipc1_control.mission import MissionRunner  # mission imports this module's types
-
         self.robot = robot
         self.drive = drive
         self.endpoint = endpoint
@@ -574,8 +556,6 @@ class Controller:
 
     def command_task(self, tick: Tick) -> None:
         """Apply queued commands on the scheduler thread; every one gets exactly one reply."""
-        from ipc1_control.commands import apply_command
-
         while True:
             with self._lock:
                 if not self._commands:

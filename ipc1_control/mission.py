@@ -32,19 +32,82 @@ import enum
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
 
-from ipc1_control.bases import Mode, PlanningWriter, PlanProgress
+from ipc1_control.bases import (
+    KinematicsStatus,
+    Mode,
+    PlanningWriter,
+    PlanProgress,
+    SensorBase,
+    SystemBase,
+)
+from ipc1_control.jog import JogController
+from link.frames import SensorCtrl
+from missions.actions import (
+    Hold,
+    Motion,
+    ReplayTaught,
+    SensorControl,
+    SetOdometer,
+    StartRecording,
+    StopRecording,
+)
+from missions.base import PlanContext, Task, TaskTypes, act
+from missions.builtin import plan_through
 from missions.planning import MotionLimits, Plan
+from missions.preview import advance
+from missions.registry import default_registry
 from omnilab.errors import OmnilabError
 from omnilab.geometry import Pose2D, Twist, se2_exp, wrap_angle
+from omnilab.robot import Robot
 
 if TYPE_CHECKING:
-    from ipc1_control.executive import Controller
-    from missions.actions import SensorControl, StartRecording, StopRecording
-    from missions.base import PlanContext, Task
     from missions.mission import Mission
-    from missions.registry import Registry
+
+
+class RecordingPort(Protocol):
+    """The recorder as record actions use it."""
+
+    def start(self, path: str) -> None: ...
+
+    def stop(self) -> None: ...
+
+
+class MissionPorts(Protocol):
+    """What the mission runner reads and drives of IPC-1 (the executive's Controller is one):
+    the bases it reads, kinematics' progress, the jog, the drive hold, the serial endpoint and
+    the recorder, and the mode, event, pose and sensor sinks. Nothing else reaches it."""
+
+    robot: Robot
+    system: SystemBase
+    sensor: SensorBase
+    kin_status: KinematicsStatus
+    jog: JogController
+    wheel_names: tuple[str, ...]
+    teach_points: list[Pose2D]
+    endpoint: Any  # the serial endpoint (send_reliable), or None without IPC-2
+    drive_lost: bool
+    drive_losses: int
+
+    @property
+    def recorder(self) -> RecordingPort | None: ...
+
+    @property
+    def commanded(self) -> Twist: ...
+
+    @property
+    def landing(self) -> bool: ...
+
+    def emit(self, event: str, t_s: float, **fields: Any) -> None: ...
+
+    def set_mode(self, mode: Mode, reason: str = "") -> None: ...
+
+    def set_pose(self, pose: Pose2D) -> None: ...
+
+    def invalidate_sensor(self, index: int) -> None: ...
+
 
 HOLD_S = 1.0  # the direction must stay clear this long before resuming [s]
 MOVING_EPS_M_S = 1e-4  # slower than this is "not moving" for the obstacle check
@@ -140,7 +203,7 @@ class _Interrupted:
 class MissionRunner:
     """Runs a Mission on the controller's bases; `step(t)` every mission period."""
 
-    def __init__(self, controller: Controller, planning: PlanningWriter):
+    def __init__(self, controller: MissionPorts, planning: PlanningWriter):
         self.c = controller
         self.robot = controller.robot
         self.planning = planning
@@ -150,7 +213,7 @@ class MissionRunner:
         self.cause: PauseCause | None = None
         self.message = ""  # why the mission failed / was aborted, or what it waits for
         self.mission: Mission | None = None
-        self.registry: Registry | None = None
+        self.registry: TaskTypes | None = None
         self._steps: list[Task] = []
         self._labels: list[str] = []
         self.task_index = -1
@@ -203,11 +266,8 @@ class MissionRunner:
         }
 
     # -- control from commands ------------------------------------------------------------------
-    def start(self, mission: Mission, t_s: float, registry: Registry | None = None) -> None:
+    def start(self, mission: Mission, t_s: float, registry: TaskTypes | None = None) -> None:
         """Start `mission` from the odometer pose (the caller checked the mode)."""
-        from missions.base import PlanContext
-        from missions.registry import default_registry
-
         self.mission = mission
         self.registry = registry or mission.registry or default_registry()
         steps = list(mission.steps())
@@ -215,8 +275,6 @@ class MissionRunner:
         self._labels = [s.label for s in steps]
         base_dir = None
         if mission.source and not mission.source.startswith("<"):
-            from pathlib import Path
-
             base_dir = Path(mission.source).resolve().parent
         self._ctx = PlanContext.start(self.robot, self.c.system.pose, base_dir)
         self.task_index = -1
@@ -563,18 +621,6 @@ class MissionRunner:
 
         Each task is run by what its type's `act` asks for (missions.actions), never by its
         class, so a plugin's task of any kind runs as a built-in does."""
-        from missions.actions import (
-            Hold,
-            Motion,
-            ReplayTaught,
-            SensorControl,
-            SetOdometer,
-            StartRecording,
-            StopRecording,
-            act,
-        )
-        from missions.builtin import plan_through
-        from missions.preview import advance
 
         assert self.registry is not None and self._ctx is not None
         while True:
@@ -637,8 +683,6 @@ class MissionRunner:
             self.c.emit("task_done", t_s, task_index=self.task_index, task=task.statement)
 
     def _record(self, task: Task, action: StartRecording | StopRecording) -> None:
-        from missions.actions import StartRecording
-
         rec = self.c.recorder
         if rec is None:
             raise task.error("no recorder in this run: record tasks need one")
@@ -649,8 +693,6 @@ class MissionRunner:
 
     def _send_sensor_ctrl(self, action: SensorControl, t_s: float) -> bool:
         """Send the action's SENSOR_CTRL; True if the mission must wait for the ACK."""
-        from link.frames import SensorCtrl
-
         mask = self.enabled_mask
         for i in action.on:
             mask |= 1 << i

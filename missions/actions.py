@@ -1,10 +1,10 @@
 """What a task wants done when IPC-1 runs it, so the mission runner acts on that and never on the
 task's class: a built-in task and a user's plugin of the same kind are run the same way.
 
-A task type says it with `act(task, ctx)` (optional; `TaskTypeBase` has it): one of the actions
-below, or None for "drive what `plan` gives" (motion, wait, settings). `plan` stays what the
-preview (`omnilab check`, `omnilab plan`) folds through; `act` may use what only the run knows
-(a teach file read at run time, the session's taught points).
+A task type says it with `act(task, ctx)` (optional; `TaskTypeBase` has it; the runner asks
+through `missions.base.act`): one of the actions below, or None for "drive what `plan` gives".
+`plan` stays what the preview (`omnilab check`, `omnilab plan`) folds through; `act` may use
+what only the run knows (a teach file read at run time, the session's taught points).
 """
 
 from __future__ import annotations
@@ -12,12 +12,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from omnilab.geometry import Pose2D
 
 if TYPE_CHECKING:
-    from missions.base import PlanContext, Task, TaskType
     from missions.planning import Plan
 
 
@@ -72,16 +71,3 @@ class SetOdometer:
 
 Action = Motion | ReplayTaught | Hold | SensorControl | StartRecording | StopRecording | SetOdometer
 ACTIONS = (Motion, ReplayTaught, Hold, SensorControl, StartRecording, StopRecording, SetOdometer)
-
-
-def act(task_type: TaskType | Any, task: Task, ctx: PlanContext) -> Action | None:
-    """What `task` wants done: its type's `act`, or None (drive its plans) for a type without
-    one. A type that returns anything else is named, at the task's line."""
-    method = getattr(task_type, "act", None)
-    action = method(task, ctx) if method is not None else None
-    if action is not None and not isinstance(action, ACTIONS):
-        raise task.error(
-            f"task type '{task.type_name}' asked for {type(action).__name__}, which is not an "
-            f"action (expected one of {', '.join(a.__name__ for a in ACTIONS)} or None)"
-        )
-    return action

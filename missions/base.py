@@ -10,17 +10,17 @@ into a typed, validated task) and `plan` (motion planning into `Plan`s the inter
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
+from missions.actions import ACTIONS, Action
 from omnilab.errors import SourceError
 from omnilab.geometry import Pose2D
 from omnilab.robot import Robot
 
 if TYPE_CHECKING:
-    from missions.actions import Action
     from missions.planning import MotionLimits, Plan
 
 # What a task is for, so the executor and the preview know what to do with it.
@@ -188,6 +188,29 @@ class TaskType(Protocol):
     def plan(self, task: Any, ctx: PlanContext) -> Plan | Sequence[Plan] | None: ...
 
     def apply(self, task: Any, ctx: PlanContext) -> PlanContext: ...
+
+
+class TaskTypes(Protocol):
+    """The task types a mission was parsed with, by name (missions.registry.Registry is one)."""
+
+    def __iter__(self) -> Iterator[TaskType]: ...
+
+    def get(self, name: str) -> TaskType: ...
+
+    def origin(self, name: str) -> str: ...
+
+
+def act(task_type: TaskType | Any, task: Task, ctx: PlanContext) -> Action | None:
+    """What `task` wants done when IPC-1 runs it: its type's `act`, or None (drive its plans)
+    for a type without one. A type that returns anything else is named, at the task's line."""
+    method = getattr(task_type, "act", None)
+    action = method(task, ctx) if method is not None else None
+    if action is not None and not isinstance(action, ACTIONS):
+        raise task.error(
+            f"task type '{task.type_name}' asked for {type(action).__name__}, which is not an "
+            f"action (expected one of {', '.join(a.__name__ for a in ACTIONS)} or None)"
+        )
+    return action
 
 
 class TaskTypeBase:

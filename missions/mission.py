@@ -8,12 +8,8 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
-from missions.base import Task
-
-if TYPE_CHECKING:
-    from missions.registry import Registry
+from missions.base import Task, TaskTypes
 
 
 @dataclass(frozen=True)
@@ -42,7 +38,7 @@ class Step:
 class Mission:
     source: str
     tasks: tuple[Task, ...]  # top level, Repeat blocks nested
-    registry: Registry | None = field(default=None, compare=False, repr=False)
+    registry: TaskTypes | None = field(default=None, compare=False, repr=False)
 
     def __len__(self) -> int:
         return len(self.tasks)

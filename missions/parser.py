@@ -14,7 +14,6 @@ import difflib
 import itertools
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from lark import Lark, Token, Tree
 from lark.exceptions import (
@@ -27,13 +26,10 @@ from lark.exceptions import (
 )
 from lark.lexer import PatternStr
 
-from missions.base import Arg, Args, Task
+from missions.base import Arg, Args, Task, TaskTypes
 from missions.mission import Mission, Repeat
 from omnilab.errors import ConfigError, SourceError
 from omnilab.robot import Robot
-
-if TYPE_CHECKING:
-    from missions.registry import Registry
 
 MAX_REPEAT = 1_000_000
 
@@ -75,7 +71,7 @@ def code_of(line: str) -> str:
 class MissionParser:
     """The lark parser for one registry's task types, plus the error translation."""
 
-    def __init__(self, registry: Registry) -> None:
+    def __init__(self, registry: TaskTypes) -> None:
         self.registry = registry
         self._descriptions = dict(TERMINAL_NAMES)
         for t in registry:

@@ -12,10 +12,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from missions.base import MOTION, RECORD, SENSOR, SETTING, PlanContext, Task, fmt
+from missions.base import MOTION, RECORD, SENSOR, SETTING, PlanContext, Task, TaskTypes, fmt
 from missions.mission import Mission
 from missions.planning import Plan
-from missions.registry import Registry, default_registry
+from missions.registry import default_registry
 from omnilab.errors import UsageError
 from omnilab.geometry import Pose2D
 from omnilab.robot import Robot
@@ -98,7 +98,7 @@ class Preview:
 
 
 def advance(
-    task: Task, ctx: PlanContext, registry: Registry
+    task: Task, ctx: PlanContext, registry: TaskTypes
 ) -> tuple[tuple[Plan, ...], PlanContext]:
     """Plan one task from `ctx`: its plans (maybe none) and the context after it.
 
@@ -127,7 +127,7 @@ def preview(
     robot: Robot,
     start_pose: Pose2D | None = None,
     *,
-    registry: Registry | None = None,
+    registry: TaskTypes | None = None,
     base_dir: Path | None = None,
 ) -> Preview:
     """Plan every task of the mission in order, repeats unrolled."""
