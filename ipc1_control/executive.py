@@ -62,6 +62,19 @@ from link.bus import DriveState
 from link.endpoint import SerialEndpoint
 from link.frames import SonarScan
 from link.line import Wire
+from link.report import (
+    Ipc1Report,
+    JogReport,
+    LinkReport,
+    MissionStatus,
+    OdometerReport,
+    OverloadReport,
+    ReportPose,
+    ReportTwist,
+    SonarReport,
+    TaskProgress,
+    WheelsReport,
+)
 from missions.planning import Interpolator, Plan
 from omnilab.geometry import Pose2D, Twist
 from omnilab.robot import Robot
@@ -574,33 +587,30 @@ class Controller:
 
     # -- report (paper g) -----------------------------------------------------------------------
     def report_task(self, tick: Tick) -> None:
-        """Build the status snapshot (JSON-ready) and hand it to the publisher and recorder."""
+        """Build the status report and hand it (JSON-ready) to the publisher and recorder."""
         self._refresh_link_stats()
-        report = self.snapshot(tick.t)
+        report = self.snapshot(tick.t).to_dict()
         self.last_report = report
         self.publish_status(report)
         if self.recorder is not None and self.recorder.active:
             self.recorder.write("report", tick.t, report)
 
-    def snapshot(self, t_s: float) -> dict[str, Any]:
+    def snapshot(self, t_s: float) -> Ipc1Report:
         """The report: mode, task, pose, velocities, wheels, sonar, link, executive timing."""
         sysb = self.system
         pose = sysb.pose
         vel = sysb.velocity
         cmd = self._commanded
         wheels = sysb.wheels
-        now_readings = self.sensor.readings
         max_age = self.robot.serial.max_age_s
-        sonar = []
-        for r in now_readings:
-            fresh = r.age_s(t_s) <= max_age
-            sonar.append(
-                {
-                    "range_m": r.range_m if math.isfinite(r.range_m) else None,
-                    "valid": bool(r.valid and fresh),
-                    "age_s": r.age_s(t_s) if math.isfinite(r.t_s) else None,
-                }
+        sonar = tuple(
+            SonarReport(
+                range_m=r.range_m if math.isfinite(r.range_m) else None,
+                valid=bool(r.valid and r.age_s(t_s) <= max_age),
+                age_s=r.age_s(t_s) if math.isfinite(r.t_s) else None,
             )
+            for r in self.sensor.readings
+        )
         link = self.sensor.link
         sched = self.scheduler
         executive: dict[str, Any] = {}
@@ -613,55 +623,44 @@ class Controller:
         executive["drive_losses"] = self.drive_losses
         executive["landing"] = self.servo.landing
         prog = self.planning.progress
-        return {
-            "t": t_s,
-            "mode": sysb.mode.value,
-            "mode_reason": sysb.mode_reason,
-            "mission": self.mission.status(),
-            "task": {
-                "index": prog.task_index,
-                "label": prog.label,
-                "periods_done": prog.periods_done,
-                "periods_total": prog.periods_total,
-                "progress": prog.fraction,
-            },
-            "pose": {"x": pose.x_m, "y": pose.y_m, "heading": pose.heading_rad},
-            "velocity_cmd": {"vx": cmd.vx_m_s, "vy": cmd.vy_m_s, "omega": cmd.omega_rad_s},
-            "velocity_meas": {"vx": vel.vx_m_s, "vy": vel.vy_m_s, "omega": vel.omega_rad_s},
-            "wheels": {
-                "names": list(self.wheel_names),
-                "target_rad": wheels.target_rad.tolist(),
-                "position_rad": wheels.position_rad.tolist(),
-                "velocity_rad_s": wheels.velocity_rad_s.tolist(),
-                "duty": wheels.duty.tolist(),
-                "current_a": wheels.current_a.tolist(),
-                "following_error_rad": wheels.following_error_rad.tolist(),
-            },
-            "sonar": sonar,
-            "link": {
-                "up": link.up,
-                "state": "none" if self.endpoint is None else self.endpoint.state,
-                "age_s": (t_s - link.last_frame_t_s)
-                if math.isfinite(link.last_frame_t_s)
-                else None,
-                "stats": dict(link.stats),
-            },
-            "jog": {
-                "speed_m_s": self.jog.speed_m_s,
-                "command": self.jog.active_command.name.lower(),
-            },
-            "odometer": {
-                "distance_m": self.odometer.distance_m,
-                "rotation_rad": self.odometer.rotation_rad,
-            },
-            "overload": {
-                "tripped": self.overload.tripped is not None,
-                "message": self.trip_message,
-            },
-            "teach_points": len(self.teach_points),
-            "recording": bool(self.recorder is not None and self.recorder.active),
-            "executive": executive,
-        }
+        return Ipc1Report(
+            t=t_s,
+            mode=sysb.mode.value,
+            mode_reason=sysb.mode_reason,
+            mission=MissionStatus(**self.mission.status()),
+            task=TaskProgress(
+                index=prog.task_index,
+                label=prog.label,
+                periods_done=prog.periods_done,
+                periods_total=prog.periods_total,
+                progress=prog.fraction,
+            ),
+            pose=ReportPose(pose.x_m, pose.y_m, pose.heading_rad),
+            velocity_cmd=ReportTwist(cmd.vx_m_s, cmd.vy_m_s, cmd.omega_rad_s),
+            velocity_meas=ReportTwist(vel.vx_m_s, vel.vy_m_s, vel.omega_rad_s),
+            wheels=WheelsReport(
+                names=self.wheel_names,
+                target_rad=tuple(wheels.target_rad.tolist()),
+                position_rad=tuple(wheels.position_rad.tolist()),
+                velocity_rad_s=tuple(wheels.velocity_rad_s.tolist()),
+                duty=tuple(wheels.duty.tolist()),
+                current_a=tuple(wheels.current_a.tolist()),
+                following_error_rad=tuple(wheels.following_error_rad.tolist()),
+            ),
+            sonar=sonar,
+            link=LinkReport(
+                up=link.up,
+                state="none" if self.endpoint is None else self.endpoint.state,
+                age_s=(t_s - link.last_frame_t_s) if math.isfinite(link.last_frame_t_s) else None,
+                stats=dict(link.stats),
+            ),
+            jog=JogReport(self.jog.speed_m_s, self.jog.active_command.name.lower()),
+            odometer=OdometerReport(self.odometer.distance_m, self.odometer.rotation_rad),
+            overload=OverloadReport(self.overload.tripped is not None, self.trip_message),
+            teach_points=len(self.teach_points),
+            recording=bool(self.recorder is not None and self.recorder.active),
+            executive=executive,
+        )
 
 
 def _is_number(v: object) -> bool:

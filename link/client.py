@@ -25,23 +25,27 @@ from typing import Any
 import zenoh
 
 from link.keys import Keys
+from link.report import Ipc1Report, ReportError
 
 DEFAULT_TIMEOUT_S = 5.0  # a command is applied at the next tick; the rest is a loaded machine
 
 
-def sonar_fresh(report: dict[str, Any] | None, max_age_s: float = 0.5) -> bool:
-    """Whether a report shows the serial line up and a recent reading from every sonar.
+def sonar_fresh(report: Ipc1Report | dict[str, Any] | None, max_age_s: float = 0.5) -> bool:
+    """Whether a report (typed, or its JSON) shows the serial line up and a recent reading from
+    every sonar.
 
     The moment IPC-1 can see: scripts and tests wait for it before starting a mission, or the
     mission would begin with a "cannot see" pause.
     """
-    s = report or {}
-    ages = [r.get("age_s") for r in s.get("sonar", [])]
-    return (
-        bool(s.get("link", {}).get("up"))
-        and bool(ages)
-        and all(isinstance(a, (int, float)) and a < max_age_s for a in ages)
-    )
+    if report is None:
+        return False
+    if not isinstance(report, Ipc1Report):
+        try:
+            report = Ipc1Report.from_dict(report)
+        except ReportError:
+            return False
+    ages = [r.age_s for r in report.sonar]
+    return report.link.up and bool(ages) and all(a is not None and a < max_age_s for a in ages)
 
 
 class Ipc1Client:
@@ -63,6 +67,7 @@ class Ipc1Client:
         self._report: dict[str, Any] | None = None
         self.events: deque[dict[str, Any]] = deque(maxlen=1000)
         self.reports_received = 0
+        self.bad_reports = 0  # reports `report()` could not read (a mistyped key)
 
         def on_status(sample: zenoh.Sample) -> None:
             try:
@@ -169,8 +174,20 @@ class Ipc1Client:
     def record_stop(self) -> dict[str, Any]:
         return self.command("record", action="stop")
 
+    def report(self) -> Ipc1Report | None:
+        """The latest report as a typed record (None if IPC-1 has not answered at all, or if
+        the report does not read: counted in `bad_reports`)."""
+        data = self.status()
+        if data is None:
+            return None
+        try:
+            return Ipc1Report.from_dict(data)
+        except ReportError:
+            self.bad_reports += 1
+            return None
+
     def status(self) -> dict[str, Any] | None:
-        """The latest report (None if IPC-1 has not answered at all)."""
+        """The latest report's JSON (None if IPC-1 has not answered at all)."""
         with self._lock:
             report = self._report
         if report is not None:

@@ -87,6 +87,7 @@ REPORT = _obj(
     "IPC-1's 200 ms report (paper g), as published on ipc1/status",
     {
         "t": _NUM,
+        "version": {"type": "integer", "description": "link.report.REPORT_VERSION"},
         "mode": {"type": "string"},
         "pose": {"type": "object"},
         "velocity_cmd": {"type": "object"},

@@ -63,9 +63,19 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"not valid TOML: {exc}", source=path) from None
 
 
-def load(cls: type[T], data: Mapping[str, Any], *, source: str | Path | None, key: str = "") -> T:
-    """Build a `cls` dataclass from a TOML mapping, validating every field."""
-    return _load_dataclass(cls, data, source=source, key=key)
+def load(
+    cls: type[T],
+    data: Mapping[str, Any],
+    *,
+    source: str | Path | None,
+    key: str = "",
+    ignore_unknown: bool = False,
+) -> T:
+    """Build a `cls` dataclass from a TOML (or JSON) mapping, validating every field.
+
+    `ignore_unknown`: leave keys the dataclass does not have alone instead of raising, for a
+    wire record that a newer sender may extend (configuration files never do)."""
+    return _load_dataclass(cls, data, source=source, key=key, ignore=ignore_unknown)
 
 
 def _join(prefix: str, name: str | int) -> str:
@@ -93,7 +103,9 @@ def _type_name(tp: Any) -> str:
     return str(tp)
 
 
-def _load_dataclass(cls: Any, data: Any, *, source: str | Path | None, key: str) -> Any:
+def _load_dataclass(
+    cls: Any, data: Any, *, source: str | Path | None, key: str, ignore: bool = False
+) -> Any:
     if not isinstance(data, Mapping):
         raise ConfigError(
             f"expected a table, got {_describe(data)}", source=source, key=key or None
@@ -101,7 +113,7 @@ def _load_dataclass(cls: Any, data: Any, *, source: str | Path | None, key: str)
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - set(fields))
-    if unknown:
+    if unknown and not ignore:
         expected = f"expected one of: {', '.join(sorted(fields))}" if fields else "expected none"
         raise ConfigError(
             f"unknown key '{unknown[0]}'; {expected}",
@@ -117,7 +129,9 @@ def _load_dataclass(cls: Any, data: Any, *, source: str | Path | None, key: str)
                     f"missing; expected {_type_name(hints[name])}", source=source, key=fkey
                 )
             continue
-        values[name] = _convert(hints[name], data[name], field.metadata, source=source, key=fkey)
+        values[name] = _convert(
+            hints[name], data[name], field.metadata, source=source, key=fkey, ignore=ignore
+        )
     obj = cls(**values)
     check = getattr(obj, "check", None)
     if callable(check):
@@ -142,22 +156,26 @@ def _describe(value: Any) -> str:
     return f"{type(value).__name__} {value!r}"
 
 
-def _convert(tp: Any, value: Any, meta: Mapping[str, Any], *, source: Any, key: str) -> Any:
+def _convert(
+    tp: Any, value: Any, meta: Mapping[str, Any], *, source: Any, key: str, ignore: bool = False
+) -> Any:
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:  # JSON's null (TOML has none)
+            return None
         inner = [a for a in args if a is not type(None)]
         if len(inner) == 1:
-            return _convert(inner[0], value, meta, source=source, key=key)
+            return _convert(inner[0], value, meta, source=source, key=key, ignore=ignore)
         raise TypeError(f"unsupported union at {key}")
     if dataclasses.is_dataclass(tp):
-        return _load_dataclass(tp, value, source=source, key=key)
+        return _load_dataclass(tp, value, source=source, key=key, ignore=ignore)
     if origin is tuple:
         if not isinstance(value, list):
             raise ConfigError(f"expected an array, got {_describe(value)}", source=source, key=key)
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(
-                _convert(args[0], item, meta, source=source, key=_join(key, i))
+                _convert(args[0], item, meta, source=source, key=_join(key, i), ignore=ignore)
                 for i, item in enumerate(value)
             )
         if len(value) != len(args):

@@ -175,16 +175,17 @@ def test_an_estop_is_reported_as_the_estop_not_the_abort_it_causes() -> None:
     import threading
     from types import SimpleNamespace
 
+    from link.report import Ipc1Report
     from omnilab_app.commands.run import wait_mission
 
     aborted = {"event": "mission_aborted", "t": 5.0, "reason": "emergency stop: overload"}
     estop = {"event": "estop", "t": 5.0, "reason": "stall", "message": "overload on wheel w1"}
-    report = {"t": 5.2, "mission": {"state": "aborted"}}
+    report = Ipc1Report.from_dict({"t": 5.2, "mission": {"state": "aborted"}})
     run = SimpleNamespace(
         events=[{"event": "mission_start", "t": 1.0}, aborted, estop],
         _lock=threading.Lock(),
         check_children=lambda: None,
-        client=SimpleNamespace(status=lambda: report),
+        client=SimpleNamespace(report=lambda: report),
     )
     completed, why, final = wait_mission(run, timeout_s=5.0)  # type: ignore[arg-type]
     assert (completed, why, final) == (False, "estop: overload on wheel w1", report)

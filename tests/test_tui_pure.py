@@ -296,3 +296,15 @@ def test_without_omnilab_up_only_the_tokens_are_known() -> None:
     assert host_state(None, None, 0.0, supervised=True) == ("starting", "being launched")
     lines = panels.hosts_panel(ConsoleState(), 0.0).plain.splitlines()
     assert [line.split()[0] for line in lines] == ["world", "IPC-2", "IPC-1"]
+
+
+def test_a_report_that_does_not_read_is_counted_logged_once_and_dropped() -> None:
+    s = ConsoleState()
+    s.on_ipc1_status({"mode": "jog", "pose": {"x": 1.0, "y": 2.0, "heading": 0.0}}, 0.0)
+    for _ in range(3):
+        s.on_ipc1_status({"mode": "jog", "pose": {"x": "one"}}, 0.1)
+    assert s.bad_reports == 3
+    assert [e.split(" ", 1)[1] for e in s.events] == [
+        "IPC-1 report dropped: ipc1/status: key 'pose.x': expected a number, got string 'one'"
+    ]
+    assert s.odo_pose() == (1.0, 2.0, 0.0)  # the last good report stands, and goes stale

@@ -586,7 +586,7 @@ class OmnilabConsole(App[int]):
         self.call_from_thread(store)
 
     def action_pause(self) -> None:
-        mode = (self.state.ipc1.data or {}).get("mode")
+        mode = self.state.report.mode if self.state.report else None
         self.send({"cmd": "resume" if mode == "paused" else "pause"})
 
     def action_estop(self) -> None:

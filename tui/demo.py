@@ -9,6 +9,17 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from link.report import (
+    Ipc1Report,
+    JogReport,
+    LinkReport,
+    MissionStatus,
+    ReportPose,
+    ReportTwist,
+    SonarReport,
+    TaskProgress,
+    WheelsReport,
+)
 from tui.state import ConsoleState, TeachPoint
 
 DEMO_NOW_S = 1000.0  # the monotonic time the demo state is "now"
@@ -45,56 +56,49 @@ def demo_state(n_sonar: int = 8) -> ConsoleState:
     for i in range(0, 101, 5):
         x = i / 100
         s.on_truth({"t": 0, "x": x, "y": 0.004 * x, "heading": 0.0}, DEMO_NOW_S - 5)
-        s.on_ipc1_status({"pose": {"x": x, "y": 0.0, "heading": 0.0}}, DEMO_NOW_S - 5)
+        s.on_ipc1_report(Ipc1Report(pose=ReportPose(x, 0.0, 0.0)), DEMO_NOW_S - 5)
     for i in range(0, 56, 5):
         y = i / 100
         s.on_truth({"t": 0, "x": 1.012, "y": y + 0.006, "heading": 1.56}, DEMO_NOW_S - 3)
-        s.on_ipc1_status({"pose": {"x": 1.0, "y": y, "heading": 1.5708}}, DEMO_NOW_S - 3)
+        s.on_ipc1_report(Ipc1Report(pose=ReportPose(1.0, y, 1.5708)), DEMO_NOW_S - 3)
     s.plan_path = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0), (0.0, 0.0)]
     s.teach_points = [TeachPoint(-1.0, 1.0, 0.0), TeachPoint(-2.5, 2.5, math.pi / 2)]
-    sonar = []
     ranges = [3.45, 2.9, None, 4.38, 0.52, 3.6, 3.05, 2.85]
-    for i in range(n_sonar):
-        r = ranges[i % len(ranges)]
-        sonar.append({"range_m": r, "valid": r is not None, "age_s": 0.03})
-    status = {
-        "t": 12.2,
-        "mode": "mission",
-        "mode_reason": "",
-        "mission": {
-            "state": "running",
-            "cause": None,
-            "message": "",
-            "source": "examples/square.task",
-            "task_index": 2,
-            "task_count": 8,
-            "task": "move 1 0",
-        },
-        "task": {
-            "index": 2,
-            "label": "move 1 0",
-            "periods_done": 137,
-            "periods_total": 250,
-            "progress": 0.548,
-        },
-        "pose": {"x": 1.0, "y": 0.55, "heading": 1.5708},
-        "velocity_cmd": {"vx": 0.4, "vy": 0.0, "omega": 0.0},
-        "velocity_meas": {"vx": 0.398, "vy": -0.002, "omega": 0.001},
-        "wheels": {
-            "names": ["w1", "w2", "w3"],
-            "target_rad": [1.0, 2.0, 3.0],
-            "position_rad": [1.0, 2.0, 3.0],
-            "velocity_rad_s": [-8.66, 8.66, 0.0],
-            "duty": [-0.31, 0.30, 0.01],
-            "current_a": [-0.42, 0.41, 0.02],
-            "following_error_rad": [0.0012, -0.0009, 0.0001],
-        },
-        "sonar": sonar,
-        "link": {
-            "up": True,
-            "state": "up",
-            "age_s": 0.012,
-            "stats": {
+    sonar = tuple(
+        SonarReport(range_m=r, valid=r is not None, age_s=0.03)
+        for r in (ranges[i % len(ranges)] for i in range(n_sonar))
+    )
+    report = Ipc1Report(
+        t=12.2,
+        mode="mission",
+        mission=MissionStatus(
+            state="running",
+            source="examples/square.task",
+            task_index=2,
+            task_count=8,
+            task="move 1 0",
+        ),
+        task=TaskProgress(
+            index=2, label="move 1 0", periods_done=137, periods_total=250, progress=0.548
+        ),
+        pose=ReportPose(1.0, 0.55, 1.5708),
+        velocity_cmd=ReportTwist(0.4, 0.0, 0.0),
+        velocity_meas=ReportTwist(0.398, -0.002, 0.001),
+        wheels=WheelsReport(
+            names=("w1", "w2", "w3"),
+            target_rad=(1.0, 2.0, 3.0),
+            position_rad=(1.0, 2.0, 3.0),
+            velocity_rad_s=(-8.66, 8.66, 0.0),
+            duty=(-0.31, 0.30, 0.01),
+            current_a=(-0.42, 0.41, 0.02),
+            following_error_rad=(0.0012, -0.0009, 0.0001),
+        ),
+        sonar=sonar,
+        link=LinkReport(
+            up=True,
+            state="up",
+            age_s=0.012,
+            stats={
                 "frames_good": 1523,
                 "crc_errors": 3,
                 "framing_errors": 1,
@@ -104,12 +108,11 @@ def demo_state(n_sonar: int = 8) -> ConsoleState:
                 "heartbeat_age_s": 0.041,
                 "rtt_s": 0.0031,
             },
-        },
-        "jog": {"speed_m_s": 0.2, "command": "stop"},
-        "recording": False,
-        "executive": {"late_p99_s": 3.8e-5, "late_max_s": 6.1e-4, "overruns": 0},
-    }
-    s.on_ipc1_status(status, DEMO_NOW_S)
+        ),
+        jog=JogReport(0.2, "stop"),
+        executive={"late_p99_s": 3.8e-5, "late_max_s": 6.1e-4, "overruns": 0},
+    )
+    s.on_ipc1_report(report, DEMO_NOW_S)
     s.on_truth(
         {"t": 12.2, "x": 1.012, "y": 0.556, "heading": 1.5621, "vx": 0, "vy": 0.4, "omega": 0},
         DEMO_NOW_S,

@@ -38,33 +38,28 @@ def _d(obj: Any, *path: str) -> Any:
 def status_panel(state: ConsoleState, now_s: float) -> Text:
     """Mode, task and progress, poses (odometer, truth, difference), velocities."""
     t = Text()
-    data = state.ipc1.data if state.ipc1.fresh(now_s) else None
-    mode = str(_d(data, "mode") or "")
+    report = state.fresh_report(now_s)
+    mode = report.mode if report else ""
     t.append("Mode  ", style="bold")
     t.append(f" {state.mode_text(now_s)} ", style=MODE_STYLE.get(mode, "bold red"))
-    jog = _d(data, "jog", "speed_m_s")
-    t.append(f"   jog {fmt_num(jog, '{:.2f}')} m/s")
-    if _d(data, "recording"):
+    t.append(f"   jog {fmt_num(report.jog.speed_m_s if report else None, '{:.2f}')} m/s")
+    if report and report.recording:
         t.append("  REC", style="bold red")
     t.append("\n")
-    mission = _d(data, "mission") or {}
-    task = _d(data, "task") or {}
-    if isinstance(mission, dict) and mission.get("source"):
-        idx, count = mission.get("task_index"), mission.get("task_count")
-        source = str(mission.get("source")).rsplit("/", 1)[-1]
-        t.append(f"Task  {mission.get('state', '')} {source}")
-        if isinstance(idx, int) and isinstance(count, int) and idx >= 0:
+    if report and report.mission.source:
+        mission, task = report.mission, report.task
+        idx, count = mission.task_index, mission.task_count
+        source = (mission.source or "").rsplit("/", 1)[-1]
+        t.append(f"Task  {mission.state} {source}")
+        if idx >= 0:
             t.append(f"  [{min(idx + 1, count)}/{count}]")
         t.append("\n")
-        label = task.get("label") if isinstance(task, dict) else None
-        frac = task.get("progress") if isinstance(task, dict) else None
-        t.append(f"      {label or mission.get('task') or ''}")
-        if isinstance(frac, (int, float)):
-            bar = round(max(0.0, min(1.0, float(frac))) * 20)
-            t.append("  " + "█" * bar + "·" * (20 - bar) + f" {100 * float(frac):3.0f}%")
+        t.append(f"      {task.label or mission.task or ''}")
+        bar = round(max(0.0, min(1.0, task.progress)) * 20)
+        t.append("  " + "█" * bar + "·" * (20 - bar) + f" {100 * task.progress:3.0f}%")
         t.append("\n")
-        if mission.get("message"):
-            t.append(f"      {mission.get('message')}\n", style="yellow")
+        if mission.message:
+            t.append(f"      {mission.message}\n", style="yellow")
     else:
         t.append("Task  none\n")
     t.append(f"{'':6}{'x [m]':>9}{'y [m]':>9}{'hdg [°]':>9}\n", style="bold")
@@ -79,13 +74,15 @@ def status_panel(state: ConsoleState, now_s: float) -> Text:
         else:
             t.append(f"{name:6}{p[0]:+9.3f}{p[1]:+9.3f}{math.degrees(p[2]):+9.1f}\n")
     t.append(f"{'':6}{'vx m/s':>9}{'vy m/s':>9}{'ω °/s':>9}\n", style="bold")
-    for name, key in (("cmd", "velocity_cmd"), ("meas", "velocity_meas")):
-        v = _d(data, key) or {}
-        om = v.get("omega") if isinstance(v, dict) else None
+    for name, v in (
+        ("cmd", report.velocity_cmd if report else None),
+        ("meas", report.velocity_meas if report else None),
+    ):
+        vx, vy = (v.vx, v.vy) if v else (None, None)
+        om = math.degrees(v.omega) if v else None
         t.append(
-            f"{name:6}{fmt_num(_d(v, 'vx'), '{:+9.3f}'):>9}{fmt_num(_d(v, 'vy'), '{:+9.3f}'):>9}"
-            f"{fmt_num(math.degrees(om) if isinstance(om, (int, float)) else None, '{:+9.1f}'):>9}"
-            "\n"
+            f"{name:6}{fmt_num(vx, '{:+9.3f}'):>9}{fmt_num(vy, '{:+9.3f}'):>9}"
+            f"{fmt_num(om, '{:+9.1f}'):>9}\n"
         )
     if state.last_reply:
         style = "bold red" if state.last_reply.startswith("refused") else "green"
@@ -95,18 +92,17 @@ def status_panel(state: ConsoleState, now_s: float) -> Text:
 
 def wheels_panel(state: ConsoleState, now_s: float) -> Text:
     """Per wheel: target and measured speed, duty, current, following error."""
-    data = state.ipc1.data if state.ipc1.fresh(now_s) else None
-    w = _d(data, "wheels")
-    if not isinstance(w, dict):
+    report = state.fresh_report(now_s)
+    if report is None:
         return Text("wheels: " + state.ipc1.since_text(), style="dim")
+    w = report.wheels
     t = Text()
     t.append(f"{'wheel':6}{'ω rad/s':>9}{'duty':>8}{'I [A]':>8}{'err mrad':>10}\n", style="bold")
-    names = w.get("names") or []
-    for i, name in enumerate(names):
+    for i, name in enumerate(w.names):
 
-        def at(key: str, i: int = i) -> Any:
-            v = w.get(key)
-            return v[i] if isinstance(v, list) and i < len(v) else None
+        def at(key: str, i: int = i) -> float | None:
+            v: tuple[float, ...] = getattr(w, key)
+            return v[i] if i < len(v) else None
 
         err = at("following_error_rad")
         t.append(
@@ -122,11 +118,10 @@ def link_panel(state: ConsoleState, now_s: float) -> Text:
     """Serial link state and statistics (IPC-1 side), IPC-2 sonar rates, executive jitter,
     and, under `omnilab up`, each child process."""
     t = Text()
-    data = state.ipc1.data if state.ipc1.fresh(now_s) else None
-    link = _d(data, "link") or {}
-    stats = _d(link, "stats") or {}
-    lstate = str(_d(link, "state") or ("?" if data else "no data"))
-    up = _d(link, "up")
+    report = state.fresh_report(now_s)
+    stats = report.link.stats if report else {}
+    lstate = (report.link.state or "?") if report else "no data"
+    up = report is not None and report.link.up
     t.append("Link  ", style="bold")
     t.append(f" {lstate} ", style="bold black on green" if up else "bold white on red")
     rtt = _d(stats, "rtt_s")
@@ -154,7 +149,7 @@ def link_panel(state: ConsoleState, now_s: float) -> Text:
         t.append("sonar Hz " + " ".join(fmt_num(r, "{:.1f}") for r in rates) + "\n")
     else:
         t.append(state.ipc2.since_text() + "\n", style="red")
-    ex = _d(data, "executive") or {}
+    ex = report.executive if report else {}
     t.append("Exec  ", style="bold")
     if ex:
         p99 = _d(ex, "late_p99_s")
@@ -253,20 +248,18 @@ def faults_text(ipc2_link: Any) -> str:
 def sonar_panel(state: ConsoleState, now_s: float, robot: Robot, width: int = 30) -> Text:
     """Eight range bars: length = range / max range; green when valid, red 'no echo' when not."""
     t = Text()
-    data = state.ipc1.data if state.ipc1.fresh(now_s) else None
-    sonar = _d(data, "sonar")
+    report = state.fresh_report(now_s)
+    sonar = report.sonar if report else ()
     max_r = robot.sonar.max_range_m
     n = len(robot.sonar.transducer)
     for i in range(n):
         ang = robot.sonar.transducer[i].angle_deg
         t.append(f"S{i} {ang:+5.0f}° ", style="bold")
-        item = sonar[i] if isinstance(sonar, list) and i < len(sonar) else None
-        rng = _d(item, "range_m")
-        valid = bool(_d(item, "valid"))
-        if item is None:
+        if i >= len(sonar):
             t.append("·" * width + "  no data\n", style="dim")
             continue
-        if valid and isinstance(rng, (int, float)):
+        rng, valid = sonar[i].range_m, sonar[i].valid
+        if valid and rng is not None:
             fill = round(max(0.0, min(1.0, rng / max_r)) * width)
             t.append("█" * fill, style="green")
             t.append("·" * (width - fill), style="grey30")
@@ -292,19 +285,12 @@ def scene_of(state: ConsoleState, robot: Robot, now_s: float) -> mapview.Scene:
     """The map's content from the state: world shapes, poses, sonar beams, paths, teach points."""
     world = state.world or {}
     shapes = world.get("shapes") if isinstance(world.get("shapes"), list) else []
-    data = state.ipc1.data if state.ipc1.fresh(now_s) else None
-    sonar = _d(data, "sonar")
-    readings: list[tuple[float | None, bool]] = []
-    if isinstance(sonar, list):
-        for item in sonar:
-            rng = _d(item, "range_m")
-            readings.append(
-                (float(rng) if isinstance(rng, (int, float)) else None, bool(_d(item, "valid")))
-            )
+    report = state.fresh_report(now_s)
+    readings = [(r.range_m, r.valid) for r in report.sonar] if report else []
     return mapview.Scene(
         shapes=shapes or [],
         robot_radius_m=robot.body.radius_m,
-        odo_pose=state.odo_pose() if data else None,
+        odo_pose=state.odo_pose() if report else None,
         true_pose=state.true_pose() if state.truth.fresh(now_s) else None,
         transducers=[(tr.x_m, tr.y_m, tr.angle_rad) for tr in robot.sonar.transducer],
         sonar=readings,

@@ -15,6 +15,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from link.report import Ipc1Report, ReportError
+
 STALE_AFTER_S = 1.0  # a 200 ms report missing for 5 periods is "no data"
 TRAIL_POINTS = 2000  # travelled path kept per source
 TRAIL_MIN_STEP_M = 0.01  # a new trail point only after moving this far
@@ -124,7 +126,9 @@ class TeachPoint:
 class ConsoleState:
     """Everything on screen. Updated only on the UI thread (the bridge queues payloads)."""
 
-    ipc1: Stream = field(default_factory=Stream)
+    ipc1: Stream = field(default_factory=Stream)  # when IPC-1's reports came (their JSON)
+    report: Ipc1Report | None = None  # IPC-1's last report, typed: what the panels read
+    bad_reports: int = 0  # reports dropped because a key held the wrong type
     truth: Stream = field(default_factory=Stream)
     ipc2: Stream = field(default_factory=Stream)
     world: dict[str, Any] | None = None
@@ -149,10 +153,25 @@ class ConsoleState:
 
     # -- updates from the buses -----------------------------------------------------------------
     def on_ipc1_status(self, data: dict[str, Any], now_s: float) -> None:
-        self.ipc1.update(data, now_s)
-        pose = _xy(data.get("pose"))
-        if pose is not None:
-            _append_trail(self.odo_trail, pose)
+        """An `ipc1/status` payload; one that does not read is counted and dropped (the first
+        is logged with the key that was wrong)."""
+        try:
+            report = Ipc1Report.from_dict(data)
+        except ReportError as exc:
+            self.bad_reports += 1
+            if self.bad_reports == 1:
+                self.log(f"IPC-1 report dropped: {exc}")
+            return
+        self.on_ipc1_report(report, now_s, data)
+
+    def on_ipc1_report(
+        self, report: Ipc1Report, now_s: float, data: dict[str, Any] | None = None
+    ) -> None:
+        self.report = report
+        self.ipc1.update(report.to_dict() if data is None else data, now_s)
+        pose = report.pose
+        if _num(pose.x) and _num(pose.y):
+            _append_trail(self.odo_trail, (pose.x, pose.y))
 
     def on_truth(self, data: dict[str, Any], now_s: float) -> None:
         self.truth.update(data, now_s)
@@ -190,7 +209,14 @@ class ConsoleState:
 
     # -- derived values -------------------------------------------------------------------------
     def odo_pose(self) -> tuple[float, float, float] | None:
-        return _pose(self.ipc1.data.get("pose") if self.ipc1.data else None)
+        if self.report is None:
+            return None
+        p = self.report.pose
+        return (p.x, p.y, p.heading) if _num(p.x) and _num(p.y) and _num(p.heading) else None
+
+    def fresh_report(self, now_s: float) -> Ipc1Report | None:
+        """IPC-1's last report if it is recent, else None (the panels then say "no data")."""
+        return self.report if self.ipc1.fresh(now_s) else None
 
     def true_pose(self) -> tuple[float, float, float] | None:
         return _pose(self.truth.data)
@@ -205,11 +231,10 @@ class ConsoleState:
 
     def mode_text(self, now_s: float) -> str:
         """'jog', 'paused (obstacle ahead)', 'ESTOP (operator)', or 'no data since ...'."""
-        data = self.ipc1.data
-        if data is None or not self.ipc1.fresh(now_s):
+        report = self.fresh_report(now_s)
+        if report is None:
             return "IPC-1 " + self.ipc1.since_text()
-        mode = str(data.get("mode", "?"))
-        reason = str(data.get("mode_reason") or "")
+        mode, reason = report.mode, report.mode_reason
         if mode == "estop":
             mode = "E-STOP"
         if "/" in reason:  # a mission's file: its name is enough here

@@ -35,6 +35,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from link.report import Ipc1Report
 from omnilab.errors import RunFailed, UsageError
 from omnilab_app.cli import add_robot_options
 from omnilab_app.summary import (
@@ -275,15 +276,16 @@ class Run:
         # IPC-1 reporting, driving (world states arriving), the line up, the truth arriving.
         while True:
             self.check_children()
-            report = self.client.status() or {}
-            drive = report.get("executive", {}).get("drive_states", 0)
-            if report.get("link", {}).get("up") and drive and self.truth is not None:
+            report = self.client.report()
+            drive = report.executive.get("drive_states", 0) if report else 0
+            up = report is not None and report.link.up
+            if up and drive and self.truth is not None:
                 return
             if time.monotonic() > deadline:
                 raise RunFailed(
                     f"the platform did not get ready within {timeout_s:g} s (IPC-1 report "
                     f"{'seen' if report else 'not seen'}, link "
-                    f"{'up' if report.get('link', {}).get('up') else 'down'}, drive states "
+                    f"{'up' if up else 'down'}, drive states "
                     f"{drive}, truth {'seen' if self.truth else 'not seen'}); logs in "
                     f"{self.run_dir}"
                 )
@@ -381,7 +383,7 @@ class Run:
         self.group.close(timeout_s=5.0)
 
 
-def wait_mission(run: Run, timeout_s: float) -> tuple[bool, str, dict[str, Any]]:
+def wait_mission(run: Run, timeout_s: float) -> tuple[bool, str, Ipc1Report | None]:
     """Until the mission ends: (completed, why, the final report)."""
     deadline = time.monotonic() + timeout_s
     seen = 0
@@ -397,10 +399,10 @@ def wait_mission(run: Run, timeout_s: float) -> tuple[bool, str, dict[str, Any]]
             if kind in FAIL_EVENTS:
                 event = _worst_failure(run, seen - len(new) + i)
                 return False, failure_result(event), _final_report(run, event)
-        report = run.client.status() or {}
-        state = report.get("mission", {}).get("state")
-        if state in ("done", "failed", "aborted"):  # an event missed: the report says it too
-            msg = report.get("mission", {}).get("message") or state
+        report = run.client.report()
+        state = report.mission.state if report else None
+        if report and state in ("done", "failed", "aborted"):  # an event missed: the report too
+            msg = report.mission.message or state
             return state == "done", f"mission {state}: {msg}", report
         if time.monotonic() > deadline:
             return False, f"timeout: the mission did not end within {timeout_s:g} s", report
@@ -416,41 +418,41 @@ def _worst_failure(run: Run, first: int, settle_s: float = 0.3) -> dict[str, Any
     return dict(ending_failure(tail) or tail[0])
 
 
-def _final_report(run: Run, event: dict[str, Any]) -> dict[str, Any]:
+def _final_report(run: Run, event: dict[str, Any]) -> Ipc1Report | None:
     """The first report after the ending event (at most 1 s), so the pose is the final one."""
     t_end = float(event.get("t", 0.0))
     deadline = time.monotonic() + 1.0
-    report = run.client.status() or {}
-    while float(report.get("t", -1.0)) <= t_end and time.monotonic() < deadline:
+    report = run.client.report()
+    while (report is None or report.t <= t_end) and time.monotonic() < deadline:
         time.sleep(0.02)
-        report = run.client.status() or {}
+        report = run.client.report()
     return report
 
 
-def _xyh(pose: dict[str, Any]) -> tuple[float, float, float]:
-    """(x, y, heading) of a JSON pose; NaN for what is missing (IPC-1 gave no report)."""
-    x, y, h = (float(pose.get(k, math.nan)) for k in ("x", "y", "heading"))
-    return x, y, h
-
-
 def summarize(
-    run: Run, completed: bool, why: str, report: dict[str, Any], t_start: float | None
+    run: Run, completed: bool, why: str, report: Ipc1Report | None, t_start: float | None
 ) -> RunSummary:
     from link.zenoh_wire import query_stats
 
     with run._lock:
         events = list(run.events)
-    pose, truth = report.get("pose", {}), run.truth or {}
+    report = report or Ipc1Report()  # no report at all: NaN poses, nothing counted
+    truth = run.truth or {}
+    pose = report.pose
     return make_summary(
         completed=completed,
         result=why,
         task_file=str(run.args.taskfile),
-        duration_s=float(report.get("t", 0.0)) - t_start if t_start is not None else None,
-        odometer=_xyh(pose),
-        truth=_xyh(truth),
-        distance_m=float(report.get("odometer", {}).get("distance_m", math.nan)),
+        duration_s=report.t - t_start if t_start is not None else None,
+        odometer=(pose.x, pose.y, pose.heading),
+        truth=(
+            float(truth.get("x", math.nan)),
+            float(truth.get("y", math.nan)),
+            float(truth.get("heading", math.nan)),
+        ),
+        distance_m=report.odometer.distance_m,
         events=events,
-        mission_replans=int(report.get("mission", {}).get("replans") or 0),
+        mission_replans=report.mission.replans,
         link_stats=query_stats(run.session, run.keys, timeout_s=0.5),
         run_dir=str(run.run_dir),
         record=str(Path(run.args.record).resolve()) if run.args.record else None,
