@@ -194,6 +194,7 @@ class Controller:
         self.odometer = self.servo.odometer
         self.overload = OverloadMonitor.from_robot(robot)
         self.interpolator = Interpolator()
+        self._scan_listeners: list[Callable[[int, float], None]] = []
         self._plan_id_seen = 0
         self._period = 0
         self.kin_status = KinematicsStatus()
@@ -502,6 +503,13 @@ class Controller:
         if isinstance(message, SonarScan):
             t_s = self.endpoint.clock.now() if self.endpoint is not None else self._now_s
             self.store_scan(message.scan_id, message.ranges_mm, message.valid_mask, t_s)
+            for listener in self._scan_listeners:
+                listener(message.scan_id, t_s)
+
+    def add_scan_listener(self, listener: Callable[[int, float], None]) -> None:
+        """Call `listener(scan_id, t_s)` after each scan from the line is stored (the
+        recording taps); on the sensor-receive task's thread, so it must be quick."""
+        self._scan_listeners.append(listener)
 
     def store_scan(
         self, scan_id: int, ranges_mm: Sequence[int], valid_mask: int, t_s: float
@@ -695,7 +703,7 @@ def build_ipc1(
     )
     controller.install(sched)
     if recorder is not None:  # the 10 ms channels and each scan (docs/RECORDING.md)
-        from omnilab.recording import Ipc1Taps  # mcap is imported with it: only when recording
+        from ipc1_control.taps import Ipc1Taps  # mcap is imported with it: only when recording
 
-        Ipc1Taps(controller, recorder, clock.now).install(sched, robot.rates.mission_period_s)
+        Ipc1Taps(controller, recorder).install(sched, robot.rates.mission_period_s)
     return controller, endpoint

@@ -27,7 +27,7 @@ from collections import deque
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any, Protocol
+from typing import IO, Any
 
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
@@ -673,94 +673,6 @@ class Recorder:
             with contextlib.suppress(OSError):
                 file.close()
             self._file = None
-
-
-# -- IPC-1's taps -------------------------------------------------------------------------------
-
-PRIO_RECORD = 6  # after every IPC-1 task of the tick (executive.py: 0..5)
-
-
-class RecordSink(Protocol):
-    """What the taps need of a recorder (the executive's Recorder protocol, in part)."""
-
-    @property
-    def active(self) -> bool: ...
-
-    def write(self, channel: str, t_s: float, record: dict[str, Any]) -> None: ...
-
-
-class Ipc1Taps:
-    """IPC-1's 10 ms channels and its scans, read from the Controller's bases into a Recorder.
-
-    `period_task` (a 10 ms scheduler task, after the executive's): /odometry from the system
-    base, /plan from the active plan at the period just interpolated (each period once, the
-    plan's last one included, nothing while no plan moves on), /wheels from the servo's
-    wheel state. Each SONAR_SCAN the endpoint hands on: /sonar as the sensor base holds it after
-    the controller stored it. The controller is duck-typed (no ipc1_control import here): the
-    attributes used are `system.pose`, `system.wheels`, `interpolator`, `sensor.readings`, and
-    `endpoint.on_message`. Costs a few dicts per 10 ms, and nothing while not recording.
-    """
-
-    def __init__(self, controller: Any, recorder: RecordSink, now: Any = time.monotonic):
-        self.c = controller
-        self.recorder = recorder
-        self.now = now
-        self._last_step: tuple[int, int] = (0, -1)
-
-    def install(self, scheduler: Any, period_s: float) -> None:
-        scheduler.add_periodic("record", period_s, self.period_task, priority=PRIO_RECORD)
-        endpoint = getattr(self.c, "endpoint", None)
-        if endpoint is None:
-            return
-        handler = endpoint.on_message
-
-        def on_message(message: Any) -> None:
-            if handler is not None:
-                handler(message)
-            if self.recorder.active and hasattr(message, "scan_id"):
-                self.scan(message.scan_id, float(self.now()))
-
-        endpoint.on_message = on_message
-
-    def period_task(self, tick: Any) -> None:
-        rec = self.recorder
-        if not rec.active:
-            return
-        t = float(tick.t)
-        c = self.c
-        pose = c.system.pose
-        rec.write("odometry", t, pose_record(t, pose.x_m, pose.y_m, pose.heading_rad))
-        interp = c.interpolator
-        step = (id(interp.plan), interp.k)
-        if interp.plan is not None and step != self._last_step:  # each period once, the end too
-            self._last_step = step
-            p = interp.plan.pose_at(interp.k)
-            rec.write("plan", t, pose_record(t, p.x_m, p.y_m, p.heading_rad))
-        w = c.system.wheels
-        rec.write(
-            "wheels",
-            t,
-            {
-                "t": t,
-                "target_rad": w.target_rad.tolist(),
-                "position_rad": w.position_rad.tolist(),
-                "velocity_rad_s": w.velocity_rad_s.tolist(),
-                "duty": w.duty.tolist(),
-            },
-        )
-
-    def scan(self, scan_id: int, t_s: float) -> None:
-        readings = self.c.sensor.readings
-        self.recorder.write(
-            "sonar",
-            t_s,
-            {
-                "t": t_s,
-                "scan_id": int(scan_id),
-                "ranges_m": [r.range_m if math.isfinite(r.range_m) else None for r in readings],
-                "valid": [bool(r.valid) for r in readings],
-            },
-        )
 
 
 # -- reading ------------------------------------------------------------------------------------

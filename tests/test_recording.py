@@ -387,13 +387,13 @@ def test_json_schemas_are_valid_json_with_titles(synth: Synth) -> None:
 
 
 def test_ipc1_taps_record_odometry_plan_wheels_and_scans(tmp_path: Path) -> None:
-    # A duck-typed controller: the taps read its bases, they never drive it.
+    # A stand-in for the executive: the taps read its bases, they never drive it.
     from types import SimpleNamespace
 
     import numpy as np
 
     from ipc1_control.bases import SonarReading
-    from omnilab.recording import PRIO_RECORD, Ipc1Taps
+    from ipc1_control.taps import PRIO_RECORD, Ipc1Taps
 
     limits = MotionLimits(0.4, 0.5, math.radians(60), math.radians(120))
     plan = LinePlan(Pose2D(0.0, 0.0, 0.0), (1.0, 0.0), 0.0, 0.0, limits, PERIOD_S)
@@ -404,31 +404,29 @@ def test_ipc1_taps_record_odometry_plan_wheels_and_scans(tmp_path: Path) -> None
         velocity_rad_s=np.zeros(3),
         duty=np.array([0.1, -0.1, 0.0]),
     )
-    seen: list[Any] = []
-    endpoint = SimpleNamespace(on_message=seen.append)
+    listeners: list[Any] = []
     readings = (SonarReading(1.25, True, 5.0, 9), SonarReading(math.inf, False, 5.0, 9))
     c = SimpleNamespace(
         system=SimpleNamespace(pose=Pose2D(0.3, -0.1, 0.2), wheels=wheels),
         interpolator=interp,
         sensor=SimpleNamespace(readings=readings),
-        endpoint=endpoint,
+        add_scan_listener=listeners.append,
     )
     tasks: list[tuple[str, float, int]] = []
     sched = SimpleNamespace(
         add_periodic=lambda name, period, fn, priority: tasks.append((name, period, priority))
     )
     rec = Recorder(flush_period_s=0.01, foxglove=False)
-    taps = Ipc1Taps(c, rec, now=lambda: 5.5)
-    taps.install(sched, PERIOD_S)
+    taps = Ipc1Taps(c, rec)  # type: ignore[arg-type]
+    taps.install(sched, PERIOD_S)  # type: ignore[arg-type]
     assert tasks == [("record", PERIOD_S, PRIO_RECORD)]
+    assert listeners == [taps.scan]  # registered with the executive, nothing replaced
     taps.period_task(SimpleNamespace(t=5.0))  # not recording: nothing queued, no error
     path = tmp_path / "taps.mcap"
     rec.start(path)
     taps.period_task(SimpleNamespace(t=5.0))
     taps.period_task(SimpleNamespace(t=5.01))  # the plan did not move on: no second /plan
-    scan = SimpleNamespace(scan_id=9)
-    endpoint.on_message(scan)  # the controller's own handler still runs first
-    assert seen == [scan]
+    listeners[0](9, 5.5)  # the executive stored scan 9 at t = 5.5 s
     assert rec.close(5.0)
     data = load_recording(path)
     assert data["/odometry"] == [
