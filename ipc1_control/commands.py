@@ -25,9 +25,12 @@ host drops the query right after), so the operator learns whether the command re
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
-from collections.abc import Mapping
+import threading
+from collections import deque
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -37,6 +40,7 @@ from ipc1_control.jog import JogCommand, JogController
 from omnilab.errors import OmnilabError
 from omnilab.geometry import Pose2D, wrap_angle
 from omnilab.robot import Robot
+from omnilab.runtime import EventFlag
 
 if TYPE_CHECKING:
     from ipc1_control.mission import MissionRunner
@@ -120,6 +124,39 @@ class Command:
     name: str
     args: Mapping[str, Any] = field(default_factory=dict)
     mission: Mission | None = None  # `start`: parsed already
+
+
+Reply = Callable[[dict[str, Any]], None]
+
+
+class CommandQueue:
+    """Validated commands from any thread (a Zenoh query's, a test's) to the executive's tick:
+    each queued with its reply, applied in order by the commands task, answered exactly once."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()  # only guards the hand-over
+        self._items: deque[tuple[Command, Reply]] = deque()
+        self.flag = EventFlag()  # rung on submit: the scheduler's event flag once installed
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def submit(self, command: Command, reply: Reply) -> None:
+        with self._lock:
+            self._items.append((command, reply))
+        self.flag.set()
+
+    def drain(self, apply: Callable[[Command], dict[str, Any]]) -> None:
+        """Apply every queued command in order (tick thread); a reply that raises (a querier
+        gone) never stops the rest."""
+        while True:
+            with self._lock:
+                if not self._items:
+                    return
+                command, reply = self._items.popleft()
+            result = apply(command)
+            with contextlib.suppress(Exception):
+                reply(result)
 
 
 def refusal(name: str, reason: str) -> dict[str, Any]:

@@ -34,9 +34,7 @@ fresh states, whose world times give the wheels' speeds: the servo lands them fr
 
 from __future__ import annotations
 
-import contextlib
 import math
-import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -53,7 +51,7 @@ from ipc1_control.bases import (
     SonarReading,
     SystemBase,
 )
-from ipc1_control.commands import apply_command
+from ipc1_control.commands import Command, CommandQueue, apply_command
 from ipc1_control.jog import JogController
 from ipc1_control.mission import MissionRunner
 from ipc1_control.overload import OverloadMonitor
@@ -78,7 +76,7 @@ from link.report import (
 from missions.planning import Interpolator, Plan
 from omnilab.geometry import Pose2D, Twist
 from omnilab.robot import Robot
-from omnilab.runtime import Clock, EventFlag, Scheduler, Tick
+from omnilab.runtime import Clock, Scheduler, Tick
 
 # Task priorities (lower runs first within a tick).
 PRIO_KINEMATICS = 0
@@ -232,15 +230,13 @@ class Controller:
         # Mission step: runner, jog, commands.
         self.jog = JogController(robot.limits)
         self.mission = MissionRunner(self, planning_w)
-        self._commands: deque[tuple[Any, Callable[[dict[str, Any]], None]]] = deque()
-        self.command_flag = EventFlag()
+        self.commands = CommandQueue()
         self.teach_points: list[Pose2D] = []
 
         # Report and events.
         self.events: deque[dict[str, Any]] = deque(maxlen=EVENT_HISTORY)
         self.last_report: dict[str, Any] = {}
         self.scheduler: Scheduler | None = None
-        self._lock = threading.Lock()  # only guards the command queue handover
         self._link_was_up: bool | None = None
         self._link_stats_cache: dict[str, Any] = {}
         self._now_s = 0.0  # the current tick's time, for callbacks that are not told it
@@ -257,7 +253,7 @@ class Controller:
             "kinematics", r.kinematics_period_s, self.kinematics_task, priority=PRIO_KINEMATICS
         )
         scheduler.add_periodic("servo", r.servo_period_s, self.servo_task, priority=PRIO_SERVO)
-        self.command_flag = scheduler.add_event(
+        self.commands.flag = scheduler.add_event(
             "commands", self.command_task, priority=PRIO_COMMANDS
         )
         scheduler.add_periodic(
@@ -569,22 +565,13 @@ class Controller:
         self._link_stats_cache = {k: v for k, v in stats.items() if _is_number(v)}
 
     # -- commands -------------------------------------------------------------------------------
-    def submit(self, command: Any, reply: Callable[[dict[str, Any]], None]) -> None:
+    def submit(self, command: Command, reply: Callable[[dict[str, Any]], None]) -> None:
         """Queue a validated command (any thread); applied at the next tick, then `reply` called."""
-        with self._lock:
-            self._commands.append((command, reply))
-        self.command_flag.set()
+        self.commands.submit(command, reply)
 
     def command_task(self, tick: Tick) -> None:
         """Apply queued commands on the scheduler thread; every one gets exactly one reply."""
-        while True:
-            with self._lock:
-                if not self._commands:
-                    return
-                command, reply = self._commands.popleft()
-            result = apply_command(self, command, tick.t)
-            with contextlib.suppress(Exception):  # a vanished querier must not stop the executive
-                reply(result)
+        self.commands.drain(lambda command: apply_command(self, command, tick.t))
 
     # -- mission step (paper b, d, e) -----------------------------------------------------------
     def mission_task(self, tick: Tick) -> None:

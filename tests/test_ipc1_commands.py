@@ -79,8 +79,8 @@ def test_bad_requests_are_refused_with_a_reason(
     before = rig.c.snapshot(0.0)
     refused(send(rig, request_), *words)
     after = rig.c.snapshot(0.0)
-    assert after["mode"] == before["mode"] and after["jog"] == before["jog"]
-    assert after["pose"] == before["pose"]
+    assert after.mode == before.mode and after.jog == before.jog
+    assert after.pose == before.pose
 
 
 def test_mode_refusals(rig: Rig) -> None:

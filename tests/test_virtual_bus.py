@@ -92,7 +92,7 @@ def test_one_loop_runs_the_hosts_as_their_schedulers_do(robot: Robot) -> None:
     assert one.ticks == three.ticks and one.clock.now() == three.clock.now()
     t = one.clock.now()
     assert one.controller.snapshot(t) == three.controller.snapshot(t)
-    assert one.controller.snapshot(t)["executive"]["ticks"] == one.ticks
+    assert one.controller.snapshot(t).executive["ticks"] == one.ticks
     for a, b in zip(one._hosts, three._hosts, strict=True):
         assert a.task_stats() == b.task_stats()
         assert a.stats.summary() == b.stats.summary()
