@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from ipc1_control.bases import Mode, SystemBase
-from ipc1_control.jog import JogCommand, JogController
+from ipc1_control.jog import JogCommand, JogController, check_jog_speed
 from omnilab.errors import OmnilabError
 from omnilab.geometry import Pose2D, wrap_angle
 from omnilab.robot import Robot
@@ -124,6 +124,7 @@ class Command:
     name: str
     args: Mapping[str, Any] = field(default_factory=dict)
     mission: Mission | None = None  # `start`: parsed already
+    jog: JogCommand | None = None  # `jog`: the direction, parsed already
 
 
 Reply = Callable[[dict[str, Any]], None]
@@ -208,18 +209,16 @@ def parse_command(request: bytes | str | Mapping[str, Any], robot: Robot) -> Com
             raise CommandError(f"'{name}': missing field '{key}'", name)
 
     if name == "jog":
-        direction = _text(name, args, "dir")
         try:
-            JogCommand.parse(direction)
+            direction = JogCommand.parse(_text(name, args, "dir"))
         except OmnilabError as exc:
             raise CommandError(f"'jog': {exc}", name) from None
+        return Command(name, args, jog=direction)  # parsed once, here
     elif name == "speed":
-        v = _number(name, args, "v")
-        limit = robot.limits.max_speed_m_s
-        if not 0.0 < v <= limit:
-            raise CommandError(
-                f"'speed': v = {v} m/s is out of range (0, {limit}] (limits.max_speed_m_s)", name
-            )
+        try:
+            check_jog_speed(robot.limits, _number(name, args, "v"))
+        except OmnilabError as exc:
+            raise CommandError(f"'speed': {exc}", name) from None
     elif name == "pose":
         for key in ("x", "y"):
             if abs(_number(name, args, key)) > MAX_POSE_M:
@@ -315,7 +314,7 @@ def _no_mission(c: CommandPorts, what: str) -> None:
 def _jog(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     _not_estop(c, "jog")
     _no_mission(c, "jog")
-    direction = JogCommand.parse(cmd.args["dir"])
+    direction = cmd.jog if cmd.jog is not None else JogCommand.parse(cmd.args["dir"])
     c.jog.command(direction)
     return {"dir": direction.name.lower(), "speed_m_s": c.jog.speed_m_s}
 

@@ -69,6 +69,17 @@ _ALIASES = {
 }
 
 
+def check_jog_speed(limits: Limits, speed_m_s: float) -> float:
+    """The one check of a jog speed (the `speed` command's edge and `set_speed` both use it):
+    in (0, limits.max_speed_m_s], else a UsageError saying the range and its key."""
+    limit = limits.max_speed_m_s
+    if not (math.isfinite(speed_m_s) and 0.0 < speed_m_s <= limit):
+        raise UsageError(
+            f"jog speed {speed_m_s} m/s is out of range (0, {limit}] (limits.max_speed_m_s)"
+        )
+    return speed_m_s
+
+
 def _approach(current: float, target: float, max_step: float) -> float:
     if abs(target - current) <= max_step:
         return target
@@ -104,16 +115,9 @@ class JogController:
         return self.limits.max_turn_rate_rad_s * speed_m_s / self.limits.max_speed_m_s
 
     def set_speed(self, speed_m_s: float) -> None:
-        """Set the jog speed (and the matching turn rate); refuse one the robot may not do."""
-        if not math.isfinite(speed_m_s) or speed_m_s <= 0:
-            raise UsageError(f"jog speed must be a positive number of m/s, got {speed_m_s}")
-        if speed_m_s > self.limits.max_speed_m_s:
-            raise UsageError(
-                f"jog speed {speed_m_s} m/s exceeds the robot's limit "
-                f"{self.limits.max_speed_m_s} m/s (limits.max_speed_m_s); speed left at "
-                f"{self._speed_m_s} m/s"
-            )
-        self._speed_m_s = speed_m_s
+        """Set the jog speed (and the matching turn rate); refuse one the robot may not do,
+        leaving the speed as it was."""
+        self._speed_m_s = check_jog_speed(self.limits, speed_m_s)
         self._turn_rate_rad_s = self._matching_turn_rate(speed_m_s)
 
     def set_turn_rate(self, turn_rate_rad_s: float) -> None:
