@@ -1,26 +1,9 @@
 """The `ipc1/cmd` command set: validated requests, applied on the scheduler thread.
 
-Request: a JSON object ``{"cmd": NAME, ...args}``; reply: ``{"ok": true, "cmd": NAME, ...}`` or
-``{"ok": false, "cmd": NAME, "reason": "..."}``.
-
-    jog     {"dir": "forward"|"back"|"left"|"right"|"forward_left"|...|"ccw"|"cw"|"stop"}
-    stop    {}                        jog ramps to rest; a running mission is aborted (braking)
-    speed   {"v": m/s}                jog speed, 0 < v <= limits.max_speed_m_s
-    pose    {"x": m, "y": m, "heading": rad}      set the odometer (not while moving)
-    teach   {"action": "point"|"list"|"clear"|"save"|"load", "path": FILE (save/load)}
-    start   {"file": PATH} or {"text": "task text"}   (only when idle)
-    pause, resume, abort, estop, reset, status   {}
-    record  {"action": "start", "path": FILE} or {"action": "stop"}
-
-Two stages, so that nothing is ever half-applied and the 1 ms tick stays cheap:
-1. `parse_command` (any thread, e.g. the Zenoh callback): the request's shape, types and ranges,
-   and the heavy parts (reading and parsing a task file) are checked here; a bad request is
-   refused at once with a reason naming the command and the field.
-2. `apply_command` (the scheduler thread, at the next tick): the mode checks (e-stop latched, a
-   mission running, moving) and then the change, all or nothing. It never raises: a refusal or
-   an unexpected error becomes ``{"ok": false, "reason": ...}``.
-The queryable keeps the Query object and replies from the scheduler thread after stage 2 (the
-host drops the query right after), so the operator learns whether the command really applied.
+Two stages, so that nothing is ever half-applied and the 1 ms tick stays cheap: `parse_command`
+(any thread) checks shape, types and ranges and parses task files; `apply_command` (the scheduler
+thread) does the mode checks and the change, all or nothing, and never raises.
+Requests, replies and the command table: docs/IPC1.md, "Commands".
 """
 
 from __future__ import annotations

@@ -1,35 +1,11 @@
 """The IPC-1 executive: the paper's periodic processes as plain task functions (section 4).
 
-`Controller` holds the three shared bases and one function per task of the paper; the scheduler
-(omnilab.runtime) calls them in priority order on the 1 ms base tick:
-
-    priority 0  kinematics   every 10th tick, BEFORE servo (paper h): next period's displacement
-    priority 1  servo        every tick (paper i): 1/10 of the period displacement, inverse
-                             kinematics, PID per wheel, duties out, odometer, overload check
-    priority 2  sensor recv  on the serial interrupt flag (paper f): the SerialEndpoint's event task
-    priority 3  commands     on the command flag: operator commands, applied between ticks' work
-    priority 4  mission      every 10 ms (paper b, d, e): mission runner, jog, link state
-    priority 5  report       every 200 ms (paper g): the status snapshot
-
-There is NO Zenoh here: the world is reached through a `DriveBus` (send duties / latest state),
-the report and events leave through two callbacks, so a virtual-clock run drives this same class
-in-process and the host (ipc1_control/host.py) wires it to Zenoh in a few lines.
-
-Why the overload check runs in servo (every tick) and not in the 200 ms report: the paper puts it in
-the report, but `overload.time_s` is 0.2 s, so checking at 200 ms could let an overload run 0.4 s;
-the check is plain-float arithmetic (its load estimate every 10th tick), cheap enough for every
-tick. The report only reads the trip.
-
-The 1 ms path allocates little: three-element numpy arrays, no JSON, no dicts; the report builds
-its JSON-ready dict every 200 ms only.
-
-A quiet drive bus (no new drive state for `amplifier.drive_timeout_s`, on either transport) is a
-HOLD, not an e-stop: duties zero, the servo disabled so its targets follow the last measured
-position and no PID integrates, the overload check not run (no following error builds up while
-nothing is measured), the jog halted and the mission paused (mission.py). A state more than
-drive_timeout_s of world time after the last used is a hold too ("ipc1 late"). It ends on two
-fresh states, whose world times give the wheels' speeds: the servo lands them from there
-(`ServoLoop.land`), so the wheels never brake past the tyres' grip (docs/BUSES.md).
+`Controller` holds the three shared bases and one function per task; the scheduler calls them in
+priority order on the 1 ms tick. No Zenoh here (a `DriveBus` and two callbacks), so a virtual-clock
+run drives this same class in-process. The overload check runs in servo, not in the 200 ms report,
+so an overload cannot run 0.4 s; a quiet drive bus is a hold, not an e-stop.
+Tasks, priorities and why: docs/IPC1.md ("Tasks and priorities") and docs/ARCHITECTURE.md
+("Time"); the hold: docs/BUSES.md.
 """
 
 from __future__ import annotations

@@ -1,29 +1,9 @@
 """The mission runner (paper b, d, e): one task after another, stepped every 10 ms, never blocking.
 
-Each step (the `mission` task of the executive, after kinematics in the same tick):
-* jog: the JogController's ramp and deadman, its twist into the planning base;
-* a running mission: the next task does what its type's `act` asks (missions.actions), never
-  what its class suggests: plans, planned from the odometer pose, go one by one into the planning
-  base and kinematics interpolates them; a sensor control becomes a SENSOR_CTRL sent with
-  `send_reliable` and the mission waits for the ACK; a recording action calls the recorder; a
-  hold waits for resume; a pose set moves the odometer; settings update the planning context.
-* obstacle check every step while a plan moves: the sonars whose beam covers the direction of the
-  commanded body velocity (the robot is omnidirectional: sideways motion looks sideways) are read
-  from the sensor base; a valid range closer than the stop distance (v^2 / (2 a) + margin, or the
-  mission's `stopdist`) stops the motion. Stale data, or a link that is down, is "cannot see" and
-  stops it too.
-* stopping = a braking plan: the current body twist ramped to zero within the acceleration
-  limits, along the arc it was on (`BrakePlan`). At rest the runner waits: for an obstacle, until
-  the direction has been clear for `hold_s`, or the operator resumes; for "cannot see", until the
-  data is back (same hold); for an operator pause, until resume. Then the rest of the interrupted
-  plan is replanned from the odometer pose with `plan.replan(pose, limits, k=periods done)`, as the
-  paper does, and the mission carries on.
-* a drive hold (the executive's, `Controller.drive_lost`: a quiet bus or IPC-1 away) pauses a
-  moving plan the same way ("drive bus lost"): nothing advances while the wheels are not measured,
-  nor while the servo lands them from the speed they had (`Controller.landing`); at rest the rest
-  is replanned from the measured pose at once (no hold time: the drive bus tells nothing about
-  the way ahead, the obstacle check still runs on the resumed motion). A hold that began and
-  ended between two steps is noticed by the executive's hold count.
+Each step runs the jog, the current task (what its type's `act` asks) and, while a plan moves,
+the obstacle check on the sonars facing the motion. A stop is a braking plan; the rest of the plan
+is replanned from the odometer pose when the way is clear or the drive bus is back.
+The whole behaviour and its reasons: docs/IPC1.md, "Missions".
 """
 
 from __future__ import annotations

@@ -1,81 +1,12 @@
 """Overload check of the joint axes (paper module g): which wheel, why, and a latched trip.
 
-The question is not "is the current high?" but "is the motor pushing against something?". A
-robot that accelerates hard, or whose servo catches up after a late 1 ms loop, draws a large
-current too, but its own motion accounts for all of it; a motor that pushes a wall, an obstacle
-or a blocked wheel draws current that its motion does not explain.
-
-The model (docs/SIM.md's drive train, the robot description's numbers)
--------------------------------------------------------------------------
-Per wheel i, at the wheel: J w_i' = eta N (k i_i - b N w_i) - r_w F_i, J = J_wheel + J_rotor N^2,
-F_i the force the tyre pushes the body with. The body (mass m, yaw inertia I, body frame) needs
-the wrench W = (m (a_x - omega v_y), m (a_y + omega v_x), I alpha) for its motion, and the wheels
-supply W = (r_w A)^T F, A the inverse-kinematics matrix (w = A v, ipc1_control/kinematics.py).
-With the body twist v = A^+ w taken from the wheels themselves (no slip):
-
-    i_explained = G w' + (b N / k) w + B (-m omega v_y, m omega v_x, 0)
-    G = (J 1 + A^+T M A^+) / (eta N k),   B = A^+T / (eta N k),   M = diag(m, m, I)
-
-(A^+T is the pseudo-inverse of A^T: exact for three wheels, the least-norm force share for more.)
-The current is torque / (k N eta) in both directions, as the plant model has it; a real gearbox
-back-driven passes eta instead of 1 / eta, which changes braking currents (< 0.9 A) by at most
-(1 - eta^2) 0.9 = 0.17 A, inside the margin (docs/IPC1.md).
-
-The load current is the part of a motor's current that its motion does not account for, counted
-in the direction the motor pushes: load = |i| - max(0, sign(i) i_explained). It is at most |i|
-(a motor carrying little current is not overloaded, however the robot moves); it is zero when the
-motion needs all of the current or more (a wheel slipping while it catches up accelerates faster
-than the body, so the wheel-based estimate explains more than the current, never less); it is the
-whole current when the motion needs none or the opposite (a wall stops the body while the motor
-still drives forward).
-
-Two measurements of the motor's current, both required
-------------------------------------------------------
-The current sensor (drive/state) is one sample per state; when states arrive late or bunched
-the loop's own ripple is sampled at the same phase every time and its mean comes out wrong
-(aliasing: a servo limit-cycling on 10 ms bunches of states showed 2.5 A of "load" in free
-space). The motor's electrical equation gives a second, alias-free one from what IPC-1 itself
-sent: i = (Vs clamp(u) - k N w) / R, whose window mean needs only the duties of every tick and the
-wheel angle change (counts). It is wrong where the amplifier limits the current (it overshoots)
-and by the error of R and Vs, but not where the sensor is. A load trips only when BOTH exceed
-the limit: at a wall both read the grip-limited 2.9 A; a false trip needs both to err the same
-way at once. Without duties (callers that have none) the sensor decides alone.
-
-Estimating w and w' from 1 ms encoder counts
---------------------------------------------
-One count is 2 pi / 40000 rad of wheel; a 1 ms difference of counts is +-0.16 rad/s of speed and a
-1 ms second difference +-300 rad/s^2 (10 A through G): useless. Every signal is therefore put
-through the same linear filter H = box(window_s) * box(window_s), a trapezoid 2 window_s long:
-    w'_H = (mean w over the last window_s - mean w over the window_s before) / window_s
-is exactly H applied to w' (the means are count differences, so quantisation enters only at four
-instants), and the currents get the same H, so the linear relation above holds for the filtered
-signals through every transient (a PID's step, a catch-up) and only the counts' quantisation
-remains: under 2 counts / window_s^2 = 0.8 rad/s^2, 0.04 A through G, at 20 ms. A longer window
-lowers that with its square but delays a trip by twice its growth. The estimate is computed every
-`eval_every` ticks (the 10 ms kinematics period) from running sums that the 1 ms tick only
-extends. A load trips when its mean over the last time_s of estimates exceeds the limit: a push
-is sustained, while the servo's ripple at a wall dips single estimates (docs/IPC1.md).
-
-Other conditions, per tick:
-* motor current |i| > current_limit_a (motor protection, near the amplifier's limit): at that
-  current the motor's torque exceeds what the tyre's grip holds, so a wheel that can turn spins
-  up and its back-EMF brings the current down within 0.1 s; held for time_s it is a blocked
-  rotor, whatever the estimate says (it does not depend on the encoders at all);
-* following error |target - position| > following_error_limit_rad: the axis cannot follow its
-  target (blocked on a grippy floor, an encoder or amplifier fault).
-A load trip with the wheel not turning (|w_H| < stall_speed_rad_s) is reported as a stall.
-
-The samples are the world's: given the drive state's seq (its physics step count), the estimate
-puts each state at its own step, so IPC-1's tick jitter does not enter the accelerations (a 1 ms
-misplacement of a 5 rad/s wheel's angle is 50 rad/s^2, 2 A, in a 20 ms second difference; a loaded
-machine showed -12..+3 A of "load" in free motion that way). A state seen again (a late loop's
-catch-up ticks) adds nothing; missed states are filled in (angle spread evenly, current
-interpolated, the duties sent meanwhile averaged); a gap longer than the window restarts the
-history and its load timer (after a drive-bus hold nothing is known of the gap, and the motors
-were not driven). Without seqs one call is one sample.
-A non-finite measurement counts as above its limit: a broken sensor must not hide an overload.
-The trip is latched: `update` keeps returning the same `OverloadTrip` until `reset()`, an
-explicit operator action. The caller turns it into the emergency stop.
+The question is not "is the current high?" but "is the motor pushing against something?": hard
+acceleration or a servo catching up draws a large current too, but the robot's own motion
+explains it. So the load is the part of a motor's current that a drive-train model on filtered
+encoder counts does not explain; it must exceed the limit on both the sensed and the modelled
+current, on average over time_s. A motor-current and a following-error limit back it up. The trip
+is latched until `reset()`.
+The model, the estimator and the reasons for each default: docs/IPC1.md, "Overload check".
 """
 
 from __future__ import annotations

@@ -1,25 +1,9 @@
 """Servo-control models (paper module i): the controller protocol, its registry, and the PID.
 
-Design
-------
-* One controller object per wheel, scalar in and scalar out. A user's model is a small class with
-  two methods (`update`, `reset`), constructed as ``cls(params, context)``; vectorising three
-  wheels buys nothing at 1 kHz and makes user code harder to read.
-* Units: the loop closes on the WHEEL angle [rad] (encoder counts / counts-per-wheel-rev * 2 pi)
-  and outputs a PWM duty in [-max_duty, max_duty] (the amplifier's saturation, robot.amplifier).
-  Gains are therefore duty/rad (kp), duty/(rad s) (ki), duty s/rad (kd), duty s/rad (kff).
-* Models are plugins. Built-ins are registered in code (`pid`); a user package adds its own in the
-  entry-point group ``omnilab.controllers`` and the robot file selects it with
-  ``[servo] controller = "<name>"``. The registry is consulted once, at start-up (an edge), so
-  errors there raise ConfigError naming ``servo.controller`` or ``servo.params.<key>``; inside the
-  loop nothing raises.
-* Parameters are validated with the platform's own typed loader (omnilab.schema): a frozen
-  dataclass per model, unknown keys are errors, ranges are declared once. User models can do the
-  same with `load_params`.
-* The PID: position loop, derivative on measurement (no kick on target steps) through a
-  first-order low-pass at ``derivative_filter_hz``, optional velocity feed-forward ``kff`` on the
-  target wheel speed, output saturation, and anti-windup by conditional integration (``clamp``,
-  default) or back-calculation (``backcalc``); ``none`` exists to show what windup does.
+One controller per wheel, scalar in and scalar out, so a user's model is a small class (`update`,
+`reset`): a plugin in `omnilab.controllers`, chosen by `[servo] controller`. The registry and the
+parameters are checked once, at start-up, so nothing raises inside the loop.
+Units, gains and the PID: docs/IPC1.md, "Servo loop and servo control".
 """
 
 from __future__ import annotations

@@ -1,37 +1,10 @@
 """The per-tick servo step (paper module i) and the odometer update, as one pure object.
 
-Design
-------
-* Paper: "each servo cycle takes the kinematics displacement for its period, divides it into 10
-  equal parts, converts it to joint displacements and outputs it". Here a period's body-frame
-  displacement (dx, dy, dtheta) arrives in the system base as a `PeriodDisplacement`; when its
-  `period` number changes, the loop computes the wheel increments of the whole period once
-  (inverse kinematics is linear, so A (d / n) == (A d) / n) and adds one n-th to the wheel angle
-  targets on each of the next n ticks (n = kinematics_period_s / servo_period_s = 10). After n
-  ticks the targets have advanced by exactly the period's wheel increments and then HOLD: if
-  kinematics stops delivering, the wheels stop (a stale command is zero velocity).
-* Measurement: cumulative encoder counts -> wheel angles [rad] (counts per wheel revolution =
-  encoder counts per motor revolution * gear ratio). Measured increments go through the forward
-  kinematics into the odometer (arc-exact, omnilab.geometry.se2_exp), so with a perfect plant the
-  odometer retraces the commanded path exactly.
-* The controller (servo.py, one per wheel) turns target, measurement and target speed into a duty;
-  the loop saturates the duty again and replaces a non-finite one by 0, so a user's model can never
-  send a bad number to the amplifier.
-* Disabled (e-stop, before start): duties are 0, targets follow the measured angles and the
-  controllers are reset every tick, so enabling again causes no jump and no wound-up integral.
-* Landing (`land`): the return from a spell without measurements (IPC-1's drive hold). The
-  wheels may be turning when the loop closes again (a world that froze mid-motion keeps its
-  speed), and targets that stand still would brake them at the amplifier's full current, past
-  the tyres' grip: the body skids on, further than the encoders see. Instead the targets start at
-  the measured wheel speeds and ramp them to rest together (one scale for all wheels, so the body
-  keeps its direction) over the given time; period displacements are discarded until the
-  wheels are at rest.
-* Pure: no clock, no Zenoh; `tick()` is given the counts and the displacement, and returns a
-  `ServoOutput` the executive copies into the system base and onto `drive/cmd`.
-* Cost: the tick runs every millisecond, so its per-wheel state and its output are tuples of
-  plain floats (numpy's per-call overhead dwarfs three multiplications); the output's seven
-  read-only arrays are the rows of one array built in a single call, and only when read.
-  Same arithmetic, same results bit for bit.
+Each 10 ms period's displacement reaches the wheel targets in ten equal 1 ms parts, then the
+targets hold, so a stale command is zero velocity. The loop saturates every duty again and replaces
+a non-finite one by 0, so a user's model never sends a bad number to the amplifier. No clock, no
+Zenoh, and plain floats on the 1 ms path (numpy's per-call overhead dwarfs the arithmetic).
+Subdivision, odometer, disabled, landing and cost: docs/IPC1.md, "Servo loop and servo control".
 """
 
 from __future__ import annotations

@@ -1,32 +1,10 @@
 """The sonar filter, one per transducer: spikes rejected, a moving obstacle tracked, lost echoes
 turned into "no valid reading" instead of a stale number.
 
-It is IPC-2's extension point (`RangeFilter`, the `omnilab.sonar_filters` registry, chosen by
-`[sonar.filter] model`); the built-in `kalman` is described here.
-
-Model: the range to the nearest reflector changes at a roughly constant rate (a wall while the
-robot drives past, a box coming closer), so a constant-velocity Kalman filter on
-x = [range, range rate] with a white-noise acceleration of std `process_accel_std_m_s2`
-(filterpy's Q_discrete_white_noise) and a range measurement of std `measurement_std_m`.
-
-Spikes (a multipath echo, a neighbour's ping, a person's leg) are readings whose innovation is
-outside the gate: max(gate_m, 3 sqrt(S)), which widens by itself as the prediction grows
-uncertain over lost echoes. A gated reading is not fed to the Kalman filter. But a real step (a
-box that appears) also lands outside the gate, so the last `median_window` raw readings arbitrate:
-when their median is outside the gate too, the majority of recent echoes agree on the new range
-and the track restarts there. With a window of 3, one spike is rejected and a real step is taken
-at its second echo. Feeding the median itself to the filter would delay a moving obstacle by half
-a window, so it only decides.
-
-Lost echoes (no reply, nothing in range, or a late reply) and rejected spikes are misses: the
-filter predicts (its covariance widens) and reports the prediction while misses <= max_misses;
-beyond that the sensor reports no valid reading and the track is dropped, so the next echo starts
-afresh. Time comes in with each reading; nothing here reads a clock.
-
-filterpy is imported when the first track is built, not with this module: any `filterpy.*`
-import runs the package's __init__, which loads every subpackage and with them scipy.stats and
-scipy.linalg (2-3 s of CPU here), so importing IPC-2's modules (and whatever imports them only
-for a type) stays cheap, and the cost falls after IPC-2 has its session, before its loop runs.
+IPC-2's extension point (`RangeFilter`, the `omnilab.sonar_filters` registry); the built-in
+`kalman` is a constant-velocity Kalman filter with a gate, and a median vote on real steps.
+filterpy is imported when the first track is built, not with this module: it pulls in scipy.
+The model, the gate, misses and the reasons: docs/IPC2.md, "The sonar filter".
 """
 
 from __future__ import annotations

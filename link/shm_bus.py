@@ -1,33 +1,9 @@
 """The drive bus in shared memory: IPC-1 and the world on one machine, no network, no thread.
 
-Why: carried on Zenoh pub/sub, the 1 kHz drive bus costs about 0.55 core (two streams, each
-~0.13 core at the sender and ~0.15 at the receiver) before any work is done. In the paper the drive
-bus is interface cards on IPC-1's bus; here it is one small file in /dev/shm, mmap'd by both
-processes, that each side reads and writes on its own tick: a write is a memcpy, a read a memcpy
-and two counter loads, and nobody waits for anybody.
-
-Layout (little-endian; docs/BUSES.md):
-
-    header, 64 bytes: magic 8s | layout version u32 | slot capacity u32 | owner pid u32 |
-                      closed u32 | generation u64 | reserved
-    slot `cmd`   at 64:  seq u64 | length u32 | reserved u32 | payload (capacity bytes)
-    slot `state` at 64 + slot size: the same
-
-Each slot carries the EXISTING payloads of link/bus.py (encode_drive_command /
-encode_drive_state bytes) under a seqlock: the single writer bumps `seq` to odd, writes length and
-payload, bumps it to even; a reader loads `seq`, copies, loads `seq` again and keeps the copy only
-if both loads are the same even number, retrying a bounded number of times, else it reports "no new
-sample" (counted as a torn read). The ordering relies on x86's total store order and on each field
-being one aligned store, which CPython's struct.pack_into of an aligned u64 is on x86-64.
-
-Ownership: the world creates the segment (re-initialising a stale one left by a killed run: in
-place when its layout is ours, so an IPC-1 that still maps it carries on; else by an atomic
-rename), and on stop marks it closed and unlinks it. IPC-1 (the user) may start first: it tries
-to open the segment every `retry_every` reads (100 ms at 1 kHz), and while the bus is quiet it
-checks as often whether the segment was closed or replaced, to map the new one.
-
-Pure: no Zenoh, no clock, no sleep; plain `mmap` on a file we create and unlink ourselves
-(multiprocessing.shared_memory's resource tracker would unlink it when the first user exits).
+Why: on Zenoh pub/sub the 1 kHz drive bus costs about 0.55 core before any work is done. Here it
+is one small seqlocked file in /dev/shm, mmap'd by both processes, that each side reads and writes
+on its own tick: nobody waits for anybody. Pure: no Zenoh, no clock, no sleep.
+Layout, seqlock, ownership and the reasons: docs/BUSES.md, "The shared-memory segment".
 """
 
 from __future__ import annotations

@@ -1,38 +1,9 @@
 """`omnilab run --virtual`: world, IPC-2 and IPC-1 in one process on one virtual clock.
 
-Each host is built by the same function its process uses (`sim.process.build_world`,
-`ipc2_sonar.core.build_ipc2`, `ipc1_control.executive.build_ipc1`) on its own `Scheduler`, with
-Zenoh replaced by in-memory ports; nothing else is wired here:
-
-* drive bus: IPC-1's `send_duties` leaves a `DriveCommand` object where the world's physics task
-  takes it (`WorldCore.tick_command`), which hands back a `DriveState` object for IPC-1's next
-  servo tick: no encode/decode, with the wire's float32 rounding of duties and currents kept, so
-  the run is the one the `drive/cmd` and `drive/state` payloads gave;
-* sonar bus: IPC-2's `DirectPinger` asks the world's `SonarModel` at once (a world answering
-  inside the listening window), under the world's lock like the `sonar/ping` queryable;
-* serial line: a `memory_line()` pair under two `SerialEndpoint`s, paced at the modelled baud
-  rate, with the run's fault profile and seeded injectors, so bytes, CRC errors and gaps are the
-  real code's.
-
-Order within each virtual millisecond (all three schedulers tick at t = k * 1 ms):
-
-1. world: the command IPC-1 sent in the previous millisecond is applied, physics steps 1 ms,
-   the new drive state is handed over (and, when recording, truth every 10 ms);
-2. IPC-2: serial receive/transmit/heartbeat, then the sonar task, whose pings see the world
-   just stepped (the world is one step ahead of the pinger, as a world process that ticked
-   first would be);
-3. IPC-1: kinematics, servo (reads the state from step 1, sends duties that the world applies
-   in step 1 of the next millisecond), sensor receive (bytes IPC-2 put on the line in step 2),
-   commands, mission, report;
-4. the run's own observer (what `omnilab run` does from outside): /truth into the recording
-   every 10 ms and the end-of-run check. IPC-1's /odometry, /plan, /wheels and /sonar come from
-   the same `Ipc1Taps` its host installs.
-
-So the drive loop has one tick of latency (state -> duties in the same millisecond as a real
-IPC-1 ticking just after the world, duties -> plant at the next world tick), IPC-2 -> IPC-1
-bytes reach the sensor-receive task in the millisecond they left the UART (well within the
-one-tick worst case of docs/LINK.md), IPC-1 -> IPC-2 bytes the millisecond after.
-Nothing here reads the wall clock except the run's own `wall_s`: a seed gives one recording.
+Each host is built by the same function its process uses, on its own `Scheduler`, with Zenoh
+replaced by in-memory ports, so the run is the real code's; nothing reads the wall clock except
+the run's own `wall_s`, so a seed gives one recording.
+The hand-overs, the order within each virtual millisecond and the latencies: docs/VIRTUAL.md.
 """
 
 from __future__ import annotations
