@@ -111,6 +111,24 @@ class WheelState:
         return WheelState(0.0, z, z, z, z, z, z)
 
 
+@dataclass(frozen=True)
+class KinematicsStatus:
+    """What kinematics did last period: which plan and how far (read by the mission step).
+
+    Written by the kinematics task only (a new record each period), read by the mission runner
+    to know when a plan is finished.
+    """
+
+    plan_id: int = 0
+    k: int = 0  # periods of the plan executed
+    n: int = 0  # periods the plan has
+    jogging: bool = False
+
+    @property
+    def plan_done(self) -> bool:
+        return self.k >= self.n
+
+
 class SystemWriter:
     """The writer view of the system base."""
 
@@ -139,9 +157,13 @@ class SystemWriter:
         self._base._mode = mode
         self._base._mode_reason = reason
 
+    def set_kinematics(self, status: KinematicsStatus) -> None:
+        self._base._kinematics = status
+
 
 class SystemBase(_SingleWriter[SystemWriter]):
-    """System information base: odometer pose, period displacement, wheels, mode."""
+    """System information base: odometer pose, period displacement, wheels, mode, and
+    kinematics' progress through the active plan."""
 
     def __init__(self, wheel_names: Sequence[str]):
         super().__init__()
@@ -153,6 +175,7 @@ class SystemBase(_SingleWriter[SystemWriter]):
         self._wheels_build: Callable[[], WheelState] | None = None  # set_wheels_lazy's, unread
         self._mode = Mode.IDLE
         self._mode_reason = ""
+        self._kinematics = KinematicsStatus()
 
     def _make_writer(self) -> SystemWriter:
         return SystemWriter(self)
@@ -189,6 +212,11 @@ class SystemBase(_SingleWriter[SystemWriter]):
         """Why the mode was entered (the e-stop's wheel and reason, for example)."""
         return self._mode_reason
 
+    @property
+    def kinematics(self) -> KinematicsStatus:
+        """What kinematics did last period: which plan and how far (the mission step reads it)."""
+        return self._kinematics
+
 
 # -- trajectory planning base -------------------------------------------------------------------
 
@@ -205,24 +233,6 @@ class PlanProgress:
     @property
     def fraction(self) -> float:
         return 1.0 if self.periods_total <= 0 else min(1.0, self.periods_done / self.periods_total)
-
-
-@dataclass(frozen=True)
-class KinematicsStatus:
-    """What kinematics did last period: which plan and how far (read by the mission step).
-
-    Written by the kinematics task only (a new record each period), read by the mission runner
-    to know when a plan is finished.
-    """
-
-    plan_id: int = 0
-    k: int = 0  # periods of the plan executed
-    n: int = 0  # periods the plan has
-    jogging: bool = False
-
-    @property
-    def plan_done(self) -> bool:
-        return self.k >= self.n
 
 
 class PlanningWriter:

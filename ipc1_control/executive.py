@@ -171,7 +171,6 @@ class Controller:
         self._scan_listeners: list[Callable[[int, float], None]] = []
         self._plan_id_seen = 0
         self._period = 0
-        self.kin_status = KinematicsStatus()
         self._zero_duty = [0.0] * self.n
         self._last_counts: tuple[int, ...] | None = None
         self._current: tuple[float, ...] = (0.0,) * self.n
@@ -272,11 +271,13 @@ class Controller:
         t = self.period_s
         self._commanded = Twist(d[0] / t, d[1] / t, d[2] / t)
         plan = interp.plan
-        self.kin_status = KinematicsStatus(
-            plan_id=plan_id,
-            k=interp.k,
-            n=0 if plan is None else plan.n_periods,
-            jogging=jogging,
+        self._sys.set_kinematics(
+            KinematicsStatus(
+                plan_id=plan_id,
+                k=interp.k,
+                n=0 if plan is None else plan.n_periods,
+                jogging=jogging,
+            )
         )
 
     # -- servo (paper i) ------------------------------------------------------------------------

@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from ipc1_control.bases import (
-    KinematicsStatus,
     Mode,
     PlanningWriter,
     PlanProgress,
@@ -57,13 +56,13 @@ class RecordingPort(Protocol):
 
 class MissionPorts(Protocol):
     """What the mission runner reads and drives of IPC-1 (the executive's Controller is one):
-    the bases it reads, kinematics' progress, the jog, the drive hold, the serial endpoint and
-    the recorder, and the mode, event, pose and sensor sinks. Nothing else reaches it."""
+    the bases it reads (kinematics' progress is in the system base), the jog, the drive hold,
+    the serial endpoint and the recorder, and the mode, event, pose and sensor sinks. Nothing
+    else reaches it."""
 
     robot: Robot
     system: SystemBase
     sensor: SensorBase
-    kin_status: KinematicsStatus
     jog: JogController
     wheel_names: tuple[str, ...]
     teach_points: list[Pose2D]
@@ -344,7 +343,7 @@ class MissionRunner:
         self._jog_active = active
 
     def _plan_finished(self) -> bool:
-        ks = self.c.kin_status
+        ks = self.c.system.kinematics
         return self._plan is None or (ks.plan_id == self._plan_id and ks.plan_done)
 
     def _step_running(self, t_s: float) -> None:
@@ -489,7 +488,7 @@ class MissionRunner:
 
     # -- stop / resume --------------------------------------------------------------------------
     def _brake_plan(self) -> Plan:
-        ks = self.c.kin_status
+        ks = self.c.system.kinematics
         assert self._plan is not None
         start = self._plan.pose_at(ks.k)  # the reference pose kinematics has reached
         ctx = self._ctx
@@ -499,7 +498,7 @@ class MissionRunner:
     def _stop(self, t_s: float, cause: PauseCause) -> None:
         plan = self._plan
         assert plan is not None
-        k = self.c.kin_status.k if self.c.kin_status.plan_id == self._plan_id else 0
+        k = self.c.system.kinematics.k if self.c.system.kinematics.plan_id == self._plan_id else 0
         tw = self.c.commanded
         moving = math.hypot(tw.vx_m_s, tw.vy_m_s) >= MOVING_EPS_M_S
         if moving:
@@ -570,7 +569,7 @@ class MissionRunner:
         self._plan_id = self.planning.set_plan(plan)
 
     def _progress(self) -> None:
-        ks = self.c.kin_status
+        ks = self.c.system.kinematics
         plan = self._plan
         label = ""
         if 0 <= self.task_index < len(self._steps):
