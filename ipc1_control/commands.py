@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from ipc1_control.bases import Mode, SystemBase
 from ipc1_control.jog import JogCommand, JogController, check_jog_speed
+from link.commands import RequestError, request_from_dict
 from omnilab.errors import OmnilabError
 from omnilab.geometry import Pose2D, wrap_angle
 from omnilab.robot import Robot
@@ -71,24 +72,6 @@ class CommandPorts(Protocol):
 
 MAX_POSE_M = 1e4  # a pose farther than this is a typo, not a room
 MAX_TEXT_CHARS = 1_000_000
-
-# name -> (required fields, optional fields)
-SCHEMA: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
-    "jog": (("dir",), ()),
-    "stop": ((), ()),
-    "speed": (("v",), ()),
-    "pose": (("x", "y", "heading"), ()),
-    "teach": (("action",), ("path",)),
-    "start": ((), ("file", "text")),
-    "pause": ((), ()),
-    "resume": ((), ()),
-    "abort": ((), ()),
-    "estop": ((), ()),
-    "reset": ((), ()),
-    "record": (("action",), ("path",)),
-    "status": ((), ()),
-}
-COMMANDS = tuple(SCHEMA)
 
 
 class CommandError(Exception):
@@ -174,22 +157,12 @@ def parse_command(request: bytes | str | Mapping[str, Any], robot: Robot) -> Com
             raise CommandError("request is not JSON: nested too deeply") from None
     else:
         obj = request
-    if not isinstance(obj, Mapping):
-        raise CommandError(f'request must be a JSON object like {{"cmd": "status"}}, got {obj!r}')
-    name = obj.get("cmd")
-    if not isinstance(name, str):
-        raise CommandError('request needs a \'cmd\' string, e.g. {"cmd": "status"}')
-    if name not in SCHEMA:
-        raise CommandError(f"unknown command {name!r}; known commands: {', '.join(COMMANDS)}", name)
-    required, optional = SCHEMA[name]
-    args = {k: v for k, v in obj.items() if k != "cmd"}
-    for key in args:
-        if key not in required and key not in optional:
-            allowed = ", ".join(required + optional) or "no fields"
-            raise CommandError(f"'{name}': unexpected field '{key}' (takes {allowed})", name)
-    for key in required:
-        if key not in args:
-            raise CommandError(f"'{name}': missing field '{key}'", name)
+    try:  # shape and types: the wire format's (link/commands.py)
+        typed = request_from_dict(obj)
+    except RequestError as exc:
+        raise CommandError(exc.reason, exc.name) from None
+    name, args = typed.cmd, typed.args()
+    # ranges, the robot's limits and the task file: IPC-1's
 
     if name == "jog":
         try:

@@ -24,6 +24,21 @@ from typing import Any
 
 import zenoh
 
+from link.commands import (
+    AbortRequest,
+    EstopRequest,
+    JogRequest,
+    PauseRequest,
+    PoseRequest,
+    RecordRequest,
+    Request,
+    ResetRequest,
+    ResumeRequest,
+    SpeedRequest,
+    StartRequest,
+    StopRequest,
+    TeachRequest,
+)
 from link.keys import Keys
 from link.report import Ipc1Report, ReportError
 
@@ -118,61 +133,66 @@ class Ipc1Client:
             f"(is `omnilab ipc1` running on robot '{self.keys.prefix}'?)",
         }
 
+    def send(self, request: Request) -> dict[str, Any]:
+        """Send one typed request (link/commands.py) and wait for its reply."""
+        fields = request.to_dict()
+        return self.command(fields.pop("cmd"), **fields)
+
     # -- one method per command ---------------------------------------------------------------
     def jog(self, direction: str) -> dict[str, Any]:
         """forward, back, left, right, forward_left, ..., ccw, cw, stop (repeat: deadman)."""
-        return self.command("jog", dir=direction)
+        return self.send(JogRequest(direction))
 
     def stop(self) -> dict[str, Any]:
-        return self.command("stop")
+        return self.send(StopRequest())
 
     def speed(self, v_m_s: float) -> dict[str, Any]:
-        return self.command("speed", v=v_m_s)
+        return self.send(SpeedRequest(v_m_s))
 
     def set_pose(self, x_m: float, y_m: float, heading_rad: float) -> dict[str, Any]:
-        return self.command("pose", x=x_m, y=y_m, heading=heading_rad)
+        return self.send(PoseRequest(x_m, y_m, heading_rad))
 
     def teach_point(self) -> dict[str, Any]:
-        return self.command("teach", action="point")
+        return self.send(TeachRequest("point"))
 
     def teach_list(self) -> dict[str, Any]:
-        return self.command("teach", action="list")
+        return self.send(TeachRequest("list"))
 
     def teach_clear(self) -> dict[str, Any]:
-        return self.command("teach", action="clear")
+        return self.send(TeachRequest("clear"))
 
     def teach_save(self, path: str) -> dict[str, Any]:
-        return self.command("teach", action="save", path=path)
+        return self.send(TeachRequest("save", path))
 
     def teach_load(self, path: str) -> dict[str, Any]:
-        return self.command("teach", action="load", path=path)
+        return self.send(TeachRequest("load", path))
 
     def start_file(self, path: str) -> dict[str, Any]:
-        return self.command("start", file=path)
+        return self.send(StartRequest(file=path))
 
     def start_text(self, text: str) -> dict[str, Any]:
-        return self.command("start", text=text)
+        return self.send(StartRequest(text=text))
 
     def pause(self) -> dict[str, Any]:
-        return self.command("pause")
+        return self.send(PauseRequest())
 
     def resume(self) -> dict[str, Any]:
-        return self.command("resume")
+        return self.send(ResumeRequest())
 
     def abort(self) -> dict[str, Any]:
-        return self.command("abort")
+        return self.send(AbortRequest())
 
     def estop(self) -> dict[str, Any]:
-        return self.command("estop")
+        return self.send(EstopRequest())
 
     def reset(self) -> dict[str, Any]:
-        return self.command("reset")
+        return self.send(ResetRequest())
 
     def record_start(self, path: str) -> dict[str, Any]:
-        return self.command("record", action="start", path=path)
+        return self.send(RecordRequest("start", path))
 
     def record_stop(self) -> dict[str, Any]:
-        return self.command("record", action="stop")
+        return self.send(RecordRequest("stop"))
 
     def report(self) -> Ipc1Report | None:
         """The latest report as a typed record (None if IPC-1 has not answered at all, or if
