@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from bench import bench_main, percentiles
+from link.report import Ipc1Report
 from omnilab_app.launcher import ProcessGroup, loopback_overrides, wait_for
 
 
@@ -115,10 +116,14 @@ class _System:
     def status(self) -> dict[str, Any]:
         return self.client.status() or {}
 
+    def report(self) -> Ipc1Report:
+        """IPC-1's latest report, typed (the defaults before the first)."""
+        return self.client.report() or Ipc1Report()
+
     def ready(self) -> bool:
         from link.client import sonar_fresh
 
-        return sonar_fresh(self.status()) and bool(self.truth)
+        return sonar_fresh(self.client.report()) and bool(self.truth)
 
     def edit(self, request: dict[str, Any]) -> None:
         replies = list(self.session.get(self.keys.sim_edit, payload=json.dumps(request), timeout=3))
@@ -241,15 +246,15 @@ def _tracking(system: _System) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name, place, text, dist, end in TRACKS:
         system.place(*place)
-        before = system.status().get("odometer", {}).get("distance_m", 0.0)
+        before = system.report().odometer.distance_m
         t0, t1 = system.mission(text, 60.0)
         samples = system.truth_between(t0, t1)
         errs = np.array([dist(s.x, s.y) for s in samples])
         last = samples[-1]
-        report = system.status()
-        pose = report["pose"]
-        travelled = report["odometer"]["distance_m"] - before
-        drift = math.hypot(pose["x"] - last.x, pose["y"] - last.y)
+        report = system.report()
+        pose = report.pose
+        travelled = report.odometer.distance_m - before
+        drift = math.hypot(pose.x - last.x, pose.y - last.y)
         out[name] = {
             "rms_error_m": float(np.sqrt(np.mean(errs**2))) if errs.size else float("nan"),
             "max_error_m": float(errs.max()) if errs.size else float("nan"),
@@ -366,7 +371,7 @@ class _TickSampler:
 
     def _run(self) -> None:
         while True:
-            ex = self.system.status().get("executive")
+            ex = self.system.report().executive
             if ex:
                 self.samples.append(ex)
             if self._stop.wait(4.0):
@@ -375,7 +380,7 @@ class _TickSampler:
     def stop(self) -> dict[str, Any]:
         self._stop.set()
         self.thread.join(timeout=5.0)
-        ex = self.system.status().get("executive")
+        ex = self.system.report().executive
         if ex:
             self.samples.append(ex)
         s = self.samples
