@@ -29,7 +29,7 @@ from ipc1_control.bases import (
 )
 from ipc1_control.commands import Command, CommandQueue, apply_command
 from ipc1_control.jog import JogController
-from ipc1_control.mission import MissionRunner
+from ipc1_control.mission import JogStep, MissionRunner
 from ipc1_control.overload import OverloadMonitor
 from ipc1_control.servo_loop import ServoLoop
 from link.bus import DriveState
@@ -205,6 +205,7 @@ class Controller:
         # Mission step: runner, jog, commands.
         self.jog = JogController(robot.limits)
         self.mission = MissionRunner(self, planning_w)
+        self.jog_step = JogStep(self, planning_w, lambda: self.mission.running)
         self.commands = CommandQueue()
         self.teach_points: list[Pose2D] = []
 
@@ -231,6 +232,8 @@ class Controller:
         self.commands.flag = scheduler.add_event(
             "commands", self.command_task, priority=PRIO_COMMANDS
         )
+        # The two halves of the mission step, in this order within a tick (equal priority).
+        scheduler.add_periodic("jog", r.mission_period_s, self.jog_task, priority=PRIO_MISSION)
         scheduler.add_periodic(
             "mission", r.mission_period_s, self.mission_task, priority=PRIO_MISSION
         )
@@ -551,8 +554,12 @@ class Controller:
         self.commands.drain(lambda command: apply_command(self, command, tick.t))
 
     # -- mission step (paper b, d, e) -----------------------------------------------------------
+    def jog_task(self, tick: Tick) -> None:
+        """The jog ramp and its deadman (before the mission's step); never blocks."""
+        self.jog_step.step(tick.t)
+
     def mission_task(self, tick: Tick) -> None:
-        """Jog ramp, the mission runner, the mode; never blocks."""
+        """The link's state, the mission runner, the mode; never blocks."""
         self._now_s = tick.t
         self._poll_link(tick.t)
         self.mission.step(tick.t)

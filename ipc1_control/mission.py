@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -212,7 +212,6 @@ class MissionRunner:
         self.enabled_mask = (1 << len(self.robot.sonar.transducer)) - 1
         self.replans = 0
         self.stops = 0
-        self._jog_active = False
         # Sonar geometry: beam axes in the body frame and the half-angle they cover.
         sonar = self.robot.sonar
         self._axes = [t.angle_rad for t in sonar.transducer]
@@ -304,7 +303,6 @@ class MissionRunner:
     # -- the step -------------------------------------------------------------------------------
     def step(self, t_s: float) -> None:
         self._held = self._drive_held()
-        self._step_jog(t_s)
         phase = self.phase
         if phase is Phase.RUNNING:
             self._step_running(t_s)
@@ -323,24 +321,6 @@ class MissionRunner:
                 task = self._steps[self.task_index]
                 self._fail(t_s, f"{task.where}: sensor control '{task.statement}' failed: {reason}")
         self._progress()
-
-    def _step_jog(self, t_s: float) -> None:
-        jog = self.c.jog
-        if self.running or self.c.system.mode is Mode.ESTOP:
-            if self._jog_active:
-                jog.halt()
-                self.planning.set_jog(None)
-                self._jog_active = False
-            return
-        twist = jog.step(self.period_s)
-        active = not jog.at_rest or jog.active_command.name != "STOP"
-        if active:
-            self.planning.set_jog(twist)
-            self.c.set_mode(Mode.JOG, jog.active_command.name.lower())
-        elif self._jog_active:
-            self.planning.set_jog(None)
-            self.c.set_mode(Mode.IDLE, "jog at rest")
-        self._jog_active = active
 
     def _plan_finished(self) -> bool:
         ks = self.c.system.kinematics
@@ -701,3 +681,38 @@ class MissionRunner:
 
         ep.send_reliable(cmd, on_done=done)
         return True
+
+
+class JogStep:
+    """The jog ramp (paper module c) as its own task, each mission period just before the
+    mission's: the JogController's deadman and ramp, its twist into the planning base, the jog
+    mode. Halted, at once, while a mission runs or the e-stop is latched. It shares the
+    planning base's writer with the mission runner: they are the two halves of the mission
+    step, run in turn on one thread."""
+
+    def __init__(
+        self, ports: MissionPorts, planning: PlanningWriter, mission_running: Callable[[], bool]
+    ):
+        self.c = ports
+        self.planning = planning
+        self.mission_running = mission_running
+        self.period_s = ports.robot.rates.mission_period_s
+        self.active = False  # the jog's twist is in the planning base
+
+    def step(self, t_s: float) -> None:
+        jog = self.c.jog
+        if self.mission_running() or self.c.system.mode is Mode.ESTOP:
+            if self.active:
+                jog.halt()
+                self.planning.set_jog(None)
+                self.active = False
+            return
+        twist = jog.step(self.period_s)
+        active = not jog.at_rest or jog.active_command.name != "STOP"
+        if active:
+            self.planning.set_jog(twist)
+            self.c.set_mode(Mode.JOG, jog.active_command.name.lower())
+        elif self.active:
+            self.planning.set_jog(None)
+            self.c.set_mode(Mode.IDLE, "jog at rest")
+        self.active = active
