@@ -23,6 +23,7 @@ from __future__ import annotations
 import enum
 import math
 
+from ipc1_control.limiter import TwistLimiter
 from omnilab.errors import UsageError
 from omnilab.geometry import Twist
 from omnilab.robot import Limits
@@ -80,17 +81,12 @@ def check_jog_speed(limits: Limits, speed_m_s: float) -> float:
     return speed_m_s
 
 
-def _approach(current: float, target: float, max_step: float) -> float:
-    if abs(target - current) <= max_step:
-        return target
-    return current + math.copysign(max_step, target - current)
-
-
 class JogController:
     """Deadman-guarded, acceleration-limited jog twist generator."""
 
     def __init__(self, limits: Limits, *, speed_m_s: float | None = None):
         self.limits = limits
+        self.limiter = TwistLimiter(limits.max_accel_m_s2, limits.max_turn_accel_rad_s2)
         self.deadman_s = limits.jog_deadman_s
         self._speed_m_s = limits.jog_speed_m_s
         self._turn_rate_rad_s = self._matching_turn_rate(self._speed_m_s)
@@ -171,17 +167,6 @@ class JogController:
         if not math.isfinite(dt_s) or dt_s <= 0:
             return self.twist
         self._age_s += dt_s
-        goal = self.target()
-        # Linear: move the velocity vector straight toward the goal, by at most a_max * dt.
-        ex, ey = goal.vx_m_s - self._vx, goal.vy_m_s - self._vy
-        gap = math.hypot(ex, ey)
-        max_dv = self.limits.max_accel_m_s2 * dt_s
-        if gap <= max_dv:
-            self._vx, self._vy = goal.vx_m_s, goal.vy_m_s
-        else:
-            self._vx += ex / gap * max_dv
-            self._vy += ey / gap * max_dv
-        self._omega = _approach(
-            self._omega, goal.omega_rad_s, self.limits.max_turn_accel_rad_s2 * dt_s
-        )
-        return self.twist
+        now = self.limiter.step(self.twist, self.target(), dt_s)
+        self._vx, self._vy, self._omega = now.vx_m_s, now.vy_m_s, now.omega_rad_s
+        return now

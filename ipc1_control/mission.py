@@ -23,6 +23,7 @@ from ipc1_control.bases import (
     SystemBase,
 )
 from ipc1_control.jog import JogController
+from ipc1_control.limiter import TwistLimiter
 from link.frames import SensorCtrl
 from missions.actions import (
     Hold,
@@ -129,10 +130,8 @@ class BrakePlan(Plan):
     def __init__(self, start: Pose2D, twist: Twist, limits: MotionLimits, period_s: float):
         v0 = math.hypot(twist.vx_m_s, twist.vy_m_s)
         w0 = abs(twist.omega_rad_s)
-        n = max(
-            1,
-            math.ceil(v0 / (limits.accel_m_s2 * period_s) - 1e-9),
-            math.ceil(w0 / (limits.turn_accel_rad_s2 * period_s) - 1e-9),
+        n = TwistLimiter(limits.accel_m_s2, limits.turn_accel_rad_s2).periods_to_rest(
+            twist, period_s
         )
         poses = [start]
         pose = start
