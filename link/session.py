@@ -23,6 +23,7 @@ from omnilab.errors import ConfigError
 from omnilab.robot import Network
 
 PROCESSES = ("world", "ipc1", "ipc2", "console")
+RECONNECT_MAX_S = 1.0  # the longest wait between attempts to reach a peer that went away [s]
 
 
 def key_prefix(network: Network) -> str:
@@ -54,7 +55,13 @@ def zenoh_config(
     conf.insert_json5("connect/timeout_ms", json.dumps({"peer": peer_timeout_ms, "client": 0}))
     conf.insert_json5(
         "connect/retry",
-        json.dumps({"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2}),
+        json.dumps(
+            {
+                "period_init_ms": 200,
+                "period_max_ms": round(RECONNECT_MAX_S * 1000),
+                "period_increase_factor": 2,
+            }
+        ),
     )
     conf.insert_json5("scouting/multicast/enabled", "false")
     # Zenoh's own shared-memory transport is unused (the drive bus has its own segment) and

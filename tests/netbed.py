@@ -143,6 +143,7 @@ def observe(overrides: Sequence[str], mission: str, timeout_s: float) -> int:
     print one JSON line per IPC-1 event, then the final report and truth, as a console would
     see them. The test reads the lines as they come."""
     import json
+    import math
     import threading
     import time
 
@@ -161,9 +162,15 @@ def observe(overrides: Sequence[str], mission: str, timeout_s: float) -> int:
         with lock:
             print(json.dumps(record), flush=True)
 
+    last_speed_line = [0.0]
+
     def on_truth(sample: object) -> None:
         t = decode_truth(sample.payload.to_bytes())  # type: ignore[attr-defined]
         truth[:] = [{"x": t.x, "y": t.y, "heading": t.heading}]
+        now = time.monotonic()  # system-wide: comparable with the test's clock
+        if now - last_speed_line[0] >= 0.05:
+            last_speed_line[0] = now
+            say({"mono": now, "speed": math.hypot(t.vx, t.vy)})
 
     with open_session(robot.network, "console") as session:
         sub = session.declare_subscriber(keys.sim_truth, on_truth)
@@ -174,7 +181,9 @@ def observe(overrides: Sequence[str], mission: str, timeout_s: float) -> int:
                 say({"failed": "IPC-1 never saw its sonars, or no truth arrived"})
                 return 1
             time.sleep(0.1)
-        say({"ready": True, "truth": truth[0]})
+        ready = client.report()
+        losses = None if ready is None else ready.executive.get("drive_losses")
+        say({"ready": True, "truth": truth[0], "drive_losses": losses})
         reply = client.start_text(mission)
         say({"started": reply})
         ended = ("mission_done", "mission_aborted", "task_failed", "estop")
@@ -184,7 +193,14 @@ def observe(overrides: Sequence[str], mission: str, timeout_s: float) -> int:
             time.sleep(0.05)
         time.sleep(0.5)  # the robot settles; the next report has the final pose
         report = client.report()
-        say({"report_pose": None if report is None else vars(report.pose), "truth": truth[0]})
+        say(
+            {
+                "report_pose": None if report is None else vars(report.pose),
+                "mode": None if report is None else report.mode,
+                "drive_losses": None if report is None else report.executive.get("drive_losses"),
+                "truth": truth[0],
+            }
+        )
         sub.undeclare()
         client.close()
     return 0

@@ -1,6 +1,7 @@
 """The three hosts on three "machines" (network namespaces joined by a bridge, tests/netbed.py),
 the drive bus on Zenoh, the observer on a fourth: a mission runs across them, and unplugging
-IPC-2's cable for 3 s pauses the motion ("cannot see") until it is back (issue 14, items 1-2).
+IPC-2's cable for 3 s pauses the motion ("cannot see") until it is back, unplugging IPC-1's
+stops the robot and holds IPC-1 without an e-stop (issue 14, items 1-2).
 
 Bounds (default robot): IPC-1 declares the line down `serial.down_timeout_s` after the last
 frame, and frames (scans, heartbeats) come every `serial.heartbeat_period_s` at the latest; the
@@ -22,6 +23,7 @@ from typing import Any
 
 import pytest
 
+from link.session import RECONNECT_MAX_S
 from omnilab.robot import load_robot
 from omnilab_app.launcher import ProcessGroup
 
@@ -41,10 +43,10 @@ def _need_netns() -> None:
         pytest.skip(why)
 
 
-@pytest.mark.timeout(150)
-def test_a_mission_across_three_machines_pauses_while_ipc2_is_unplugged(tmp_path: Path) -> None:
+def run_with_cut(tmp_path: Path, host: str) -> tuple[list[dict[str, Any]], float, float]:
+    """The mission across the namespaces with `host`'s cable unplugged CUT_AFTER_S into it for
+    CUT_FOR_S; the observer's lines and the monotonic times of the cut and of the re-plug."""
     _need_netns()
-    robot = load_robot()
     bed = netbed.NetBed().up()
     group = ProcessGroup(tmp_path / "logs", die_with_parent=True)
     observer: subprocess.Popen[str] | None = None
@@ -81,9 +83,11 @@ def test_a_mission_across_three_machines_pauses_while_ipc2_is_unplugged(tmp_path
         reader.start()
         assert started.wait(80.0), _logs(group, lines)
         time.sleep(CUT_AFTER_S)
-        bed.link("ipc2", up=False)
+        cut = time.monotonic()
+        bed.link(host, up=False)
         time.sleep(CUT_FOR_S)
-        bed.link("ipc2", up=True)
+        bed.link(host, up=True)
+        back = time.monotonic()
         observer.wait(timeout=90)
         reader.join(timeout=5)
     finally:
@@ -93,39 +97,76 @@ def test_a_mission_across_three_machines_pauses_while_ipc2_is_unplugged(tmp_path
         group.close(timeout_s=5.0)
         bed.down()
     assert bed.ns("ipc1") not in netbed.namespaces()  # nothing left behind
-    events = [r["event"] for r in lines if "event" in r]
-    kinds = [e["event"] for e in events]
-    assert "mission_done" in kinds, _logs(group, lines)
+    return lines, cut, back
 
-    def first(kind: str, after: float = -math.inf, **match: Any) -> dict[str, Any]:
-        found = [
-            e
-            for e in events
-            if e["event"] == kind
-            and e["t"] >= after
-            and all(e.get(k) == v for k, v in match.items())
-        ]
-        assert found, (kind, match, kinds)
-        return found[0]
 
-    start = first("mission_start")
-    down = first("link_down", start["t"])
-    pause = first("pause", start["t"], cause="cannot see")
-    up = first("link_up", down["t"])
-    resume = first("resume", up["t"])
-    done = first("mission_done", resume["t"])
-    # The line is declared down within down_timeout_s + a heartbeat of the last frame, so the
-    # outage IPC-1 sees lasts the cut minus at most that, plus the first frame's way back (0.5 s).
-    late = robot.serial.down_timeout_s + robot.serial.heartbeat_period_s
-    assert CUT_FOR_S - late <= up["t"] - down["t"] <= CUT_FOR_S + 0.5, (down, up)
-    assert down["t"] <= pause["t"] < up["t"]
-    assert done["t"] > resume["t"]
-    final = next(r for r in reversed(lines) if "truth" in r and "report_pose" in r)
+def first(
+    events: list[dict[str, Any]], kind: str, after: float = -math.inf, **match: Any
+) -> dict[str, Any]:
+    found = [
+        e
+        for e in events
+        if e["event"] == kind and e["t"] >= after and all(e.get(k) == v for k, v in match.items())
+    ]
+    assert found, (kind, match, [e["event"] for e in events])
+    return found[0]
+
+
+def travelled_2_m(lines: list[dict[str, Any]]) -> None:
+    """The whole 2 m along +x, by the world's own truth, within 2 cm after a stop and a replan."""
+    final = next(r for r in reversed(lines) if "report_pose" in r)
     begin = next(r for r in lines if r.get("ready"))
-    # The whole 2 m along +x, by the world's own truth, within 2 cm after a stop and a replan.
     dx = final["truth"]["x"] - begin["truth"]["x"]
     dy = final["truth"]["y"] - begin["truth"]["y"]
     assert math.hypot(dx - 2.0, dy) < 0.02, (dx, dy)
+
+
+@pytest.mark.timeout(150)
+def test_a_mission_across_three_machines_pauses_while_ipc2_is_unplugged(tmp_path: Path) -> None:
+    robot = load_robot()
+    lines, _cut, _back = run_with_cut(tmp_path, "ipc2")
+    events = [r["event"] for r in lines if "event" in r]
+    start = first(events, "mission_start")
+    down = first(events, "link_down", start["t"])
+    pause = first(events, "pause", start["t"], cause="cannot see")
+    up = first(events, "link_up", down["t"])
+    resume = first(events, "resume", up["t"])
+    first(events, "mission_done", resume["t"])
+    # The line is declared down within down_timeout_s + a heartbeat of the last frame, so the
+    # outage IPC-1 sees lasts the cut minus at most that. It is back once Zenoh has reached the
+    # peer again (its lease ran out during the cut: one attempt every RECONNECT_MAX_S at most)
+    # and the next frame came (a heartbeat period), with 0.5 s for a loaded machine.
+    hb = robot.serial.heartbeat_period_s
+    late = robot.serial.down_timeout_s + hb
+    back = CUT_FOR_S + RECONNECT_MAX_S + hb + 0.5
+    assert CUT_FOR_S - late <= up["t"] - down["t"] <= back, (down, up)
+    assert down["t"] <= pause["t"] < up["t"]
+    travelled_2_m(lines)
+
+
+@pytest.mark.timeout(150)
+def test_ipc1_unplugged_stops_the_robot_holds_and_resumes_without_a_lurch(tmp_path: Path) -> None:
+    # IPC-1 loses the world (drive bus) and IPC-2 (serial line) at once. The world's amplifiers
+    # zero the duties watchdog_s after the last command; with V = 0 the motors brake through the
+    # amplifier and the robot stops (measured in well under 0.3 s): a robot driving on blind at
+    # 0.3 m/s would still move at 0.3 m/s a second later. IPC-1 holds (no drive state for
+    # drive_timeout_s) instead of integrating stale encoders, so no following error builds up
+    # and nothing e-stops: the mission completes once the cable is back, never faster than its
+    # plan (0.3 m/s; 20 %: the servo's ripple reached 9 % in free motion, a lurch is more), and
+    # the hold is counted in the report (one more than when the run was ready).
+    lines, cut, back = run_with_cut(tmp_path, "ipc1")
+    events = [r["event"] for r in lines if "event" in r]
+    kinds = [e["event"] for e in events]
+    assert "mission_done" in kinds and "estop" not in kinds, kinds
+    speeds = [(r["mono"], r["speed"]) for r in lines if "speed" in r]
+    stopped = [v for t, v in speeds if cut + 1.0 <= t <= back]
+    assert stopped and max(stopped) < 0.01, stopped
+    after = [v for t, v in speeds if t > back]
+    assert after and max(after) <= 0.3 * 1.2, max(after)
+    final = next(r for r in reversed(lines) if "report_pose" in r)
+    ready = next(r for r in lines if r.get("ready"))
+    assert final["mode"] == "idle" and final["drive_losses"] > ready["drive_losses"], final
+    travelled_2_m(lines)
 
 
 def _logs(group: ProcessGroup, lines: list[dict[str, Any]]) -> str:
