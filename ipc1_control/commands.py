@@ -74,13 +74,9 @@ MAX_POSE_M = 1e4  # a pose farther than this is a typo, not a room
 MAX_TEXT_CHARS = 1_000_000
 
 
-class CommandError(Exception):
-    """A request refused before anything was queued; `reason` is for the operator."""
-
-    def __init__(self, reason: str, name: str = ""):
-        self.reason = reason
-        self.name = name
-        super().__init__(reason)
+class CommandError(RequestError):
+    """A request refused before anything was queued (its shape, types or ranges, or it cannot
+    be applied now); `reason` is for the operator."""
 
 
 @dataclass(frozen=True)
