@@ -401,9 +401,17 @@ def wait_mission(run: Run, timeout_s: float) -> tuple[bool, str, Ipc1Report | No
                 return False, failure_result(event), _final_report(run, event)
         report = run.client.report()
         state = report.mission.state if report else None
-        if report and state in ("done", "failed", "aborted"):  # an event missed: the report too
-            msg = report.mission.message or state
-            return state == "done", f"mission {state}: {msg}", report
+        if report and state in ("done", "failed", "aborted"):
+            # The report can come before the event that ended the mission (two keys): give the
+            # events a moment, then name the end as the events would (omnilab_app/summary.py).
+            time.sleep(0.3)
+            with run._lock:
+                ending = ending_failure(run.events[seen:])
+            if state == "done":
+                return True, "mission completed", report
+            if ending is not None:
+                return False, failure_result(ending), report
+            return False, f"mission {state}: {report.mission.message or state}", report
         if time.monotonic() > deadline:
             return False, f"timeout: the mission did not end within {timeout_s:g} s", report
         time.sleep(0.05)

@@ -138,8 +138,16 @@ def test_a_killed_ipc2_is_seen_at_once_and_a_restarted_one_is_picked_up(stack: S
     stack.group.signal("ipc2", signal.SIGKILL)
     down = stack.wait_event("link_down", 5.0, after_t=t_kill)
     assert down["t"] - t_kill <= DOWN_WITHIN_S, f"link down {down['t'] - t_kill:.3f} s after"
-    pause = stack.wait_event("pause", 5.0, after_t=t_kill)
-    assert pause["cause"] == "cannot see", pause
+    # Paused because it cannot see: a pause event, or, when the mission was paused already (a
+    # drive hold of a loaded machine just before the kill), the pause's cause in the report.
+    stack.require(
+        lambda: (
+            stack.find("pause", after_t=t_kill, cause="cannot see") is not None
+            or (stack.status().get("mission", {}).get("cause") == "cannot see")
+        ),
+        5.0,
+        "the mission paused: cannot see",
+    )
     stack.settle()
     t_restart = time.monotonic()
     stack.start("ipc2")
