@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import threading
 from collections import deque
 from collections.abc import Callable, Mapping
@@ -20,7 +19,16 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from ipc1_control.bases import Mode, SystemBase
 from ipc1_control.jog import JogCommand, JogController, check_jog_speed
-from link.commands import RequestError, request_from_dict
+from link.commands import (
+    JogRequest,
+    PoseRequest,
+    RecordRequest,
+    RequestError,
+    SpeedRequest,
+    StartRequest,
+    TeachRequest,
+    request_from_dict,
+)
 from omnilab.errors import OmnilabError
 from omnilab.geometry import Pose2D, wrap_angle
 from omnilab.robot import Robot
@@ -126,22 +134,6 @@ def refusal(name: str, reason: str) -> dict[str, Any]:
     return {"ok": False, "cmd": name, "reason": reason}
 
 
-def _number(name: str, args: Mapping[str, Any], key: str) -> float:
-    v = args[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise CommandError(f"'{name}': '{key}' must be a number, got {v!r}", name)
-    if not math.isfinite(v):
-        raise CommandError(f"'{name}': '{key}' must be finite, got {v!r}", name)
-    return float(v)
-
-
-def _text(name: str, args: Mapping[str, Any], key: str) -> str:
-    v = args[key]
-    if not isinstance(v, str):
-        raise CommandError(f"'{name}': '{key}' must be a string, got {v!r}", name)
-    return v
-
-
 def parse_command(request: bytes | str | Mapping[str, Any], robot: Robot) -> Command:
     """Validate one request (shape, types, ranges; parse a task file); raise CommandError."""
     if isinstance(request, (bytes, str)):
@@ -158,66 +150,64 @@ def parse_command(request: bytes | str | Mapping[str, Any], robot: Robot) -> Com
     except RequestError as exc:
         raise CommandError(exc.reason, exc.name) from None
     name, args = typed.cmd, typed.args()
-    # ranges, the robot's limits and the task file: IPC-1's
-
-    if name == "jog":
+    # ranges, the robot's limits and the task file: IPC-1's (the types are checked above)
+    if isinstance(typed, JogRequest):
         try:
-            direction = JogCommand.parse(_text(name, args, "dir"))
+            direction = JogCommand.parse(typed.dir)
         except OmnilabError as exc:
             raise CommandError(f"'jog': {exc}", name) from None
         return Command(name, args, jog=direction)  # parsed once, here
-    elif name == "speed":
+    if isinstance(typed, SpeedRequest):
         try:
-            check_jog_speed(robot.limits, _number(name, args, "v"))
+            check_jog_speed(robot.limits, typed.v)
         except OmnilabError as exc:
             raise CommandError(f"'speed': {exc}", name) from None
-    elif name == "pose":
-        for key in ("x", "y"):
-            if abs(_number(name, args, key)) > MAX_POSE_M:
+    elif isinstance(typed, PoseRequest):
+        for key, value in (("x", typed.x), ("y", typed.y)):
+            if abs(value) > MAX_POSE_M:
                 raise CommandError(f"'pose': '{key}' beyond {MAX_POSE_M:g} m", name)
-        _number(name, args, "heading")
-    elif name == "teach":
-        action = _text(name, args, "action")
+    elif isinstance(typed, TeachRequest):
+        action = typed.action
         if action not in ("point", "list", "clear", "save", "load"):
             raise CommandError(
                 f"'teach': unknown action {action!r}; expected point, list, clear, save or load",
                 name,
             )
         if action in ("save", "load"):
-            if "path" not in args:
+            if typed.path is None:
                 raise CommandError(f"'teach {action}': missing field 'path'", name)
-            if not _text(name, args, "path"):
+            if not typed.path:
                 raise CommandError(f"'teach {action}': 'path' is empty", name)
-        elif "path" in args:
+        elif typed.path is not None:
             raise CommandError(f"'teach {action}': takes no 'path'", name)
-    elif name == "record":
-        action = _text(name, args, "action")
-        if action == "start":
-            if "path" not in args or not _text(name, args, "path"):
+    elif isinstance(typed, RecordRequest):
+        if typed.action == "start":
+            if not typed.path:
                 raise CommandError("'record start': needs a non-empty 'path'", name)
-        elif action == "stop":
-            if "path" in args:
+        elif typed.action == "stop":
+            if typed.path is not None:
                 raise CommandError("'record stop': takes no 'path'", name)
         else:
-            raise CommandError(f"'record': unknown action {action!r}; expected start or stop", name)
-    elif name == "start":
-        return Command(name, args, _parse_mission(args, robot))
+            raise CommandError(
+                f"'record': unknown action {typed.action!r}; expected start or stop", name
+            )
+    elif isinstance(typed, StartRequest):
+        return Command(name, args, _parse_mission(typed, robot))
     return Command(name, args)
 
 
-def _parse_mission(args: Mapping[str, Any], robot: Robot) -> Mission:
+def _parse_mission(request: StartRequest, robot: Robot) -> Mission:
     from missions import load_mission, parse_mission
 
-    if ("file" in args) == ("text" in args):
+    if (request.file is None) == (request.text is None):
         raise CommandError("'start': give exactly one of 'file' or 'text'", "start")
     try:
-        if "file" in args:
-            path = _text("start", args, "file")
-            if not path:
+        if request.file is not None:
+            if not request.file:
                 raise CommandError("'start': 'file' is empty", "start")
-            mission = load_mission(Path(path), robot)
+            mission = load_mission(Path(request.file), robot)
         else:
-            text = _text("start", args, "text")
+            text = request.text or ""
             if len(text) > MAX_TEXT_CHARS:
                 raise CommandError(
                     f"'start': text longer than {MAX_TEXT_CHARS} characters", "start"
