@@ -289,7 +289,8 @@ class Controller:
         state = self.drive.latest_state()
         now = tick.t if self._now is None else self._now()
         away = False  # this state follows the last one used after a long world-time gap
-        if state is not None and state.seq != self._state_seq and len(state.counts) == self.n:
+        fresh = state is not None and state.seq != self._state_seq and len(state.counts) == self.n
+        if fresh and state is not None:  # (fresh implies a state; said again for the type)
             last_t, last_counts = self._state_world_t, self._last_counts
             gap_s = math.inf if last_t is None else state.t - last_t
             if last_counts is not None and gap_s > self.drive_timeout_s + 1e-9:
@@ -339,7 +340,7 @@ class Controller:
                 back = True  # this tick still disabled: the servo lands on fresh counts
             else:
                 self.servo.disable()
-        out = self.servo.tick(self._last_counts, self.system.displacement)
+        out = self.servo.tick(self._last_counts, self.system.displacement, fresh=fresh)
         self.drive.send_duties(out.duties, tick.t)
         if self.servo.enabled:
             trip = self.overload.update(
@@ -601,6 +602,7 @@ class Controller:
         executive["drive_lost"] = self.drive_lost
         executive["drive_losses"] = self.drive_losses
         executive["landing"] = self.servo.landing
+        executive["held_duty_ticks"] = self.servo.held_ticks  # no new state: last duty held
         prog = self.planning.progress
         return Ipc1Report(
             t=t_s,

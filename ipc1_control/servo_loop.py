@@ -145,6 +145,9 @@ class ServoLoop:
         self._landing_n = 0  # ticks of the landing ramp
         self._landing_j = 0  # ticks of it done
         self.periods_cut_short = 0  # a new period arrived before the last one was fully output
+        self._last_duty: tuple[float, ...] = (0.0,) * n  # the duty of the last measured tick
+        self._unmeasured_s = 0.0  # time since the controllers last saw a new measurement [s]
+        self.held_ticks = 0  # ticks without a new measurement, the last duty held
         self.bad_inputs = 0  # ticks with non-finite counts or a bad displacement (dropped)
 
     @classmethod
@@ -178,6 +181,8 @@ class ServoLoop:
     def enable(self) -> None:
         """Resume closed-loop control from where the wheels are now (after reset)."""
         self.enabled = True
+        self._last_duty = self._zeros
+        self._unmeasured_s = 0.0
         if self._previous is not None:
             self._targets = self._previous
             for c, q in zip(self.controllers, self._previous, strict=True):
@@ -239,9 +244,22 @@ class ServoLoop:
         return counts
 
     def tick(
-        self, encoder_counts: Sequence[int] | np.ndarray, displacement: PeriodDisplacement
+        self,
+        encoder_counts: Sequence[int] | np.ndarray,
+        displacement: PeriodDisplacement,
+        *,
+        fresh: bool = True,
     ) -> ServoOutput:
-        """One servo tick: measurement -> odometer; period subdivision -> targets -> duties."""
+        """One servo tick: measurement -> odometer; period subdivision -> targets -> duties.
+
+        `fresh`: the counts are a new measurement. A tick without one (the drive bus late, the
+        world stalled) still advances the targets, so no displacement is lost, but holds the
+        last duty instead of running the controllers on an old position: against a position
+        that stands still while the targets move on, a PID's error and integral grow, its
+        damping sees no speed, and the duty it sends, applied once the world runs again, is a
+        lurch. The next fresh tick runs the controllers over the whole time since the last one
+        (its dt), so the speed they estimate is the true one.
+        """
         counts = self._measure(encoder_counts)
         zeros = self._zeros
         if counts is None:
@@ -283,8 +301,13 @@ class ServoLoop:
         else:
             target_velocity = zeros
 
-        if self.enabled:
-            dt, limit = self.tick_s, self.max_duty
+        if self.enabled and not fresh:
+            duty = self._last_duty
+            self._unmeasured_s += self.tick_s
+            self.held_ticks += 1
+        elif self.enabled:
+            dt, limit = self.tick_s + self._unmeasured_s, self.max_duty
+            self._unmeasured_s = 0.0
             wheels = zip(self.controllers, self._targets, position, target_velocity, strict=True)
             duty = tuple(
                 [
@@ -292,8 +315,11 @@ class ServoLoop:
                     for c, q_ref, q, w_ref in wheels
                 ]
             )
+            self._last_duty = duty
         else:
             duty = zeros
+            self._last_duty = zeros
+            self._unmeasured_s = 0.0
             self._ticks_left = 0  # periods arriving while disabled are discarded, not replayed
             self._targets = position
             for c, q in zip(self.controllers, position, strict=True):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import bisect
 import contextlib
+import gc
 import math
 import os
 import sys
@@ -157,6 +158,60 @@ LATE_EDGES_US: tuple[float, ...] = (
 )  # fmt: skip
 
 
+class GcWatch:
+    """How long the interpreter's cyclic garbage collector held the GIL, process-wide.
+
+    A full (generation 2) collection walks every tracked object: 13 ms for a host's 36,000
+    objects here on a quiet machine, several times that beside a busy one, and any thread that
+    allocates can set one off while the tick thread waits for the GIL. `freeze_heap` moves what
+    the host built at start-up out of the collector's sight, so a collection walks only what
+    was made since; these counters show what is left.
+    """
+
+    def __init__(self) -> None:
+        self.collections = 0
+        self.full_collections = 0  # generation 2
+        self.max_s = 0.0
+        self.total_s = 0.0
+        self._began = 0.0
+
+    def __call__(self, phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            self._began = time.perf_counter()
+            return
+        took = time.perf_counter() - self._began
+        self.collections += 1
+        self.full_collections += info.get("generation") == 2
+        self.total_s += took
+        if took > self.max_s:
+            self.max_s = took
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "gc_collections": self.collections,
+            "gc_full_collections": self.full_collections,
+            "gc_max_s": self.max_s,
+            "gc_total_s": self.total_s,
+        }
+
+
+GC_WATCH = GcWatch()
+
+
+def freeze_heap() -> None:
+    """Collect once, then freeze every surviving object (gc.freeze) and start `GC_WATCH`.
+
+    Called by `Scheduler.run` for a real-time run, i.e. once a host is built and before its
+    first tick: the long-lived part of the heap (modules, the robot, the world, Zenoh's
+    objects) is never walked again, so later collections are short (`GC_WATCH`). Not for the
+    virtual run or tests, whose heap is not one host's and would never be freed.
+    """
+    gc.collect()
+    gc.freeze()
+    if GC_WATCH not in gc.callbacks:
+        gc.callbacks.append(GC_WATCH)
+
+
 @dataclass
 class TickStats:
     """Lateness of tick starts past their deadline, and overruns.
@@ -191,6 +246,7 @@ class TickStats:
         n = min(self.ticks, self.lateness_s.size)
         whole: dict[str, Any] = {
             "realtime": self.realtime,
+            **(GC_WATCH.summary() if GC_WATCH in gc.callbacks else {}),
             "skipped_ticks": self.skipped_ticks,
             "late_max_s_total": self.late_max_s_total,
             "late_hist_edges_us": list(LATE_EDGES_US),
@@ -436,6 +492,7 @@ class Scheduler:
         restore = None
         self._run_thread = threading.get_ident()
         if realtime_priority is not None:
+            freeze_heap()
             restore, self.stats.realtime = enter_realtime(realtime_priority)
         try:
             first = self._tick

@@ -253,6 +253,30 @@ def test_realtime_run_gives_the_policy_back():
     assert os.sched_getscheduler(0) == before
 
 
+def test_realtime_run_freezes_the_heap_and_counts_the_collections_after():
+    # A host's start-up heap is frozen before its first tick, so a full collection later walks
+    # only what was made since; the statistics count collections from then on.
+    import gc
+
+    from omnilab.runtime import GC_WATCH
+
+    sched = Scheduler(VirtualClock(), 0.001)
+    sched.add_periodic("t", 0.001, lambda t: None, priority=1)
+    try:
+        sched.run(max_ticks=1, realtime_priority=10)
+        frozen = gc.get_freeze_count()
+        assert frozen > 1000  # the interpreter, pytest and these modules: all of them
+        before = GC_WATCH.collections
+        for _ in range(5):
+            gc.collect(0)
+        summary = sched.stats.summary()
+        assert summary["gc_collections"] == before + 5
+        assert 0.0 < summary["gc_max_s"] < 1.0
+        assert gc.get_freeze_count() == frozen  # collections leave the frozen part alone
+    finally:
+        gc.unfreeze()  # give the test process its heap back
+
+
 def test_sparse_task_due_now_runs_every_tick_and_idle_ones_never():
     sched = Scheduler(VirtualClock(), 0.001, sparse=True)
     busy: list[int] = []

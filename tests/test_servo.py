@@ -448,3 +448,67 @@ def test_pid_servo_on_three_motor_plants_retraces_the_circle_without_overload(
     pose = se2_exp(loop.pose, *loop.kinematics.forward_displacement(out.following_error_rad))
     assert math.hypot(pose.x_m - commanded.x_m, pose.y_m - commanded.y_m) < 1e-5  # ~1 count
     assert abs(math.remainder(pose.heading_rad - commanded.heading_rad, 2 * math.pi)) < 1e-5
+
+
+def _straight_run_with_a_stall(robot: Robot, *, tell_stale: bool) -> tuple[float, float, float]:
+    """Three motor plants (wheels off the ground) on a straight line at 0.3 m/s; at cruise the
+    world stalls for 35 ticks (under the drive hold's 40 ms): IPC-1 ticks on, seeing the same
+    counts, while the plants stand still in world time; then the world catches up those 35
+    steps with the last duty IPC-1 sent, as a world process that wakes late does. Returns the
+    wheels' cruise speed and their peak after the stall [rad/s], and how far the odometer ends
+    from the commanded pose [m]."""
+    from omnilab.geometry import se2_exp
+
+    v = 0.3
+    period = robot.rates.kinematics_period_s
+    loop = ServoLoop.from_robot(robot)
+    plants = [MotorPlant(robot, substeps=4) for _ in range(3)]
+    ramp, cruise = 30, 150  # periods
+    profile = [k / ramp for k in range(1, ramp + 1)] + [1.0] * cruise
+    profile += profile[ramp - 1 :: -1][1:] + [0.0] * 300  # ramp down, then 3 s at rest
+    stall_at, stall_ticks = (ramp + 100) * 10, 35
+    commanded = Pose2D(0.0, 0.0, 0.0)
+    tick, duty = 0, [0.0, 0.0, 0.0]
+    cruise_speed, peak_after = 0.0, 0.0
+    for p, s in enumerate(profile, start=1):
+        d = PeriodDisplacement(p, s * v * period, 0.0, 0.0)
+        commanded = se2_exp(commanded, d.dx_m, d.dy_m, d.dtheta_rad)
+        for _ in range(10):
+            stalled = stall_at <= tick < stall_at + stall_ticks
+            counts = [round(pl.angle_wheel / loop.rad_per_count) for pl in plants]
+            out = loop.tick(counts, d, fresh=not (stalled and tell_stale))
+            duty = [float(x) for x in out.duty]
+            if tick == stall_at - 1:
+                cruise_speed = max(abs(pl.w_motor) for pl in plants) / plants[0].gear
+            if tick == stall_at + stall_ticks - 1:  # the world wakes: the steps it missed
+                for _ in range(stall_ticks):
+                    for pl, u in zip(plants, duty, strict=True):
+                        pl.step(u, loop.tick_s)
+                    speed = max(abs(pl.w_motor) for pl in plants) / plants[0].gear
+                    peak_after = max(peak_after, speed)
+            if not stalled:
+                for pl, u in zip(plants, duty, strict=True):
+                    pl.step(u, loop.tick_s)
+                if tick >= stall_at:
+                    speed = max(abs(pl.w_motor) for pl in plants) / plants[0].gear
+                    peak_after = max(peak_after, speed)
+            tick += 1
+    miss = math.hypot(loop.pose.x_m - commanded.x_m, loop.pose.y_m - commanded.y_m)
+    return cruise_speed, peak_after, miss
+
+
+def test_a_stalled_world_gets_the_last_duty_held_and_no_lurch_when_it_wakes(
+    robot: Robot,
+) -> None:
+    # At cruise the motors run at a steady duty; a world that misses 35 steps and then makes
+    # them up with the duty IPC-1 sent last keeps that speed if the duty is the cruise one
+    # (a DC motor at its steady-state duty stays at its speed), and the targets, advanced all
+    # along, are where the wheels are: speed within 2 %, and the line ends where commanded
+    # (within 0.5 mm, the integral's slow settling after 3 s at rest; nothing is lost).
+    cruise, peak, miss = _straight_run_with_a_stall(robot, tell_stale=True)
+    assert cruise > 0 and peak <= cruise * 1.02, (cruise, peak)
+    assert miss < 5e-4, miss
+    # The same stall with the loop not told (a PID on a position that stands still while its
+    # targets move on): its duty winds up and the catch-up drives the wheels well past cruise.
+    cruise, peak, _ = _straight_run_with_a_stall(robot, tell_stale=False)
+    assert peak > cruise * 1.1, (cruise, peak)

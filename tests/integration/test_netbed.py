@@ -97,6 +97,10 @@ def run_with_cut(tmp_path: Path, host: str) -> tuple[list[dict[str, Any]], float
         group.close(timeout_s=5.0)
         bed.down()
     assert bed.ns("ipc1") not in netbed.namespaces()  # nothing left behind
+    # For a failure's post-mortem: the observer's lines, the cut and the re-plug (the hosts'
+    # logs are in logs/).
+    record = tmp_path / "observer.jsonl"
+    record.write_text("".join(json.dumps(r) + "\n" for r in [{"cut": cut, "back": back}, *lines]))
     return lines, cut, back
 
 
@@ -118,7 +122,16 @@ def travelled_2_m(lines: list[dict[str, Any]]) -> None:
     begin = next(r for r in lines if r.get("ready"))
     dx = final["truth"]["x"] - begin["truth"]["x"]
     dy = final["truth"]["y"] - begin["truth"]["y"]
-    assert math.hypot(dx - 2.0, dy) < 0.02, (dx, dy)
+    assert math.hypot(dx - 2.0, dy) < 0.02, (dx, dy, final, _events(lines))
+
+
+def _events(lines: list[dict[str, Any]]) -> list[str]:
+    """Every event, short, for a failure's message."""
+    return [
+        f"{e['t']:.3f} {e['event']} "
+        + " ".join(f"{k}={v}" for k, v in e.items() if k not in ("event", "t"))
+        for e in (r["event"] for r in lines if "event" in r)
+    ]
 
 
 @pytest.mark.timeout(150)
@@ -161,8 +174,8 @@ def test_ipc1_unplugged_stops_the_robot_holds_and_resumes_without_a_lurch(tmp_pa
     speeds = [(r["mono"], r["speed"]) for r in lines if "speed" in r]
     stopped = [v for t, v in speeds if cut + 1.0 <= t <= back]
     assert stopped and max(stopped) < 0.01, stopped
-    after = [v for t, v in speeds if t > back]
-    assert after and max(after) <= 0.3 * 1.2, max(after)
+    after = [(v, t - back) for t, v in speeds if t > back]
+    assert after and max(after)[0] <= 0.3 * 1.2, (max(after), after, _events(lines))
     final = next(r for r in reversed(lines) if "report_pose" in r)
     ready = next(r for r in lines if r.get("ready"))
     assert final["mode"] == "idle" and final["drive_losses"] > ready["drive_losses"], final
