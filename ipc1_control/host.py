@@ -28,6 +28,8 @@ import zenoh
 
 from ipc1_control.commands import CommandError, parse_command, refusal
 from ipc1_control.executive import Recorder, build_ipc1, make_scheduler
+from ipc1_control.live import LiveSink
+from ipc1_control.taps import Ipc1Taps
 from link.bus import BusError, DriveCommand, DriveState, decode_drive_state, encode_drive_command
 from link.keys import Keys
 from link.session import close_all, open_session
@@ -187,6 +189,9 @@ def run_ipc1(
             recorder=recorder,
         )
         endpoint.on_state_change = lambda state, reason: say(f"link {state}: {reason}")
+        live = LiveSink(session, keys)  # ipc1/live/*: only while a viewer listens
+        closers.append(live)
+        Ipc1Taps(controller, live).install(sched, robot.rates.live_period_s, name="live")
         link = LinkControl(session, keys, endpoint)
         closers.append(link)
 

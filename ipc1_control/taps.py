@@ -1,5 +1,8 @@
 """IPC-1's 10 ms recording channels and its scans, read from the executive's bases.
 
+Two sinks use them: the recorder (task `record`, every mission period) and the live stream
+(task `live`, `rates.live_period_s`, ipc1_control/live.py).
+
 A scheduler task after the executive's (PRIO_RECORD) writes /odometry from the system base,
 /plan from the active plan at the period just interpolated (each period once, the plan's last
 one included, nothing while no plan moves on) and /wheels from the servo's wheel state; a scan
@@ -48,8 +51,8 @@ class Ipc1Taps:
         self.recorder = recorder
         self._last_step: tuple[int, int] = (0, -1)
 
-    def install(self, scheduler: Scheduler, period_s: float) -> None:
-        scheduler.add_periodic("record", period_s, self.period_task, priority=PRIO_RECORD)
+    def install(self, scheduler: Scheduler, period_s: float, name: str = "record") -> None:
+        scheduler.add_periodic(name, period_s, self.period_task, priority=PRIO_RECORD)
         self.c.add_scan_listener(self.scan)
 
     def period_task(self, tick: Tick) -> None:

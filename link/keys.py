@@ -76,6 +76,11 @@ class Keys:
     def ipc1_cmd(self) -> str:
         return self._k("ipc1/cmd")
 
+    def ipc1_live(self, channel: str) -> str:
+        """IPC-1's live stream of one recording channel (odometry, plan, wheels, sonar), JSON
+        records as in the recording, while a viewer subscribes (docs/ECOSYSTEM.md)."""
+        return self._k(f"ipc1/live/{channel}")
+
     # IPC-2
     @property
     def ipc2_status(self) -> str:

@@ -11,7 +11,9 @@ once, not a silent dead thread); `stop` only asks the thread to finish and retur
 
 `read_recording` iterates `Message(topic, t_s, data, schema)`, `merge_recordings` joins files
 (the world's ground truth recorded by one process, IPC-1's channels by another) in time order.
-No Zenoh here: the hosts and `omnilab run` hand records in.
+No Zenoh here: the hosts and `omnilab run` hand records in. The schemas and the pure conversion
+(`messages_for`) are also what the live views use (IPC-1's live taps, `omnilab foxglove`), so
+the `mcap` package is imported only where a file is written or read.
 """
 
 from __future__ import annotations
@@ -28,9 +30,6 @@ from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
-
-from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
 
 from omnilab.errors import UsageError
 
@@ -301,6 +300,21 @@ def pose_record(t_s: float, x_m: float, y_m: float, heading_rad: float) -> dict[
     return {"t": t_s, "x": x_m, "y": y_m, "heading": heading_rad}
 
 
+def truth_record(t_s: float, truth: Mapping[str, float]) -> dict[str, float]:
+    """The /truth message of a world truth sample (link.bus.Truth's fields: t is world time),
+    at `t_s` on IPC-1's clock; the world's own time kept as `t_world`."""
+    return {
+        "t": t_s,
+        "x": truth["x"],
+        "y": truth["y"],
+        "heading": truth["heading"],
+        "vx": truth["vx"],
+        "vy": truth["vy"],
+        "omega": truth["omega"],
+        "t_world": truth["t"],
+    }
+
+
 def link_record(t_s: float, report: Mapping[str, Any]) -> dict[str, Any] | None:
     """The /link message carried by a report (None if the report has no link section)."""
     link = report.get("link")
@@ -501,6 +515,8 @@ class McapFile:
 
     def __init__(self, stream: IO[bytes], *, metadata: Mapping[str, str] | None = None):
         self._stream = stream
+        from mcap.writer import CompressionType, Writer  # 0.2 s of imports: only for a file
+
         self._writer = Writer(stream, compression=CompressionType.ZSTD)
         self._writer.start(profile=PROFILE, library=LIBRARY)
         self._channels: dict[str, int] = {}
@@ -694,6 +710,8 @@ def _open_reader(path: str | Path) -> tuple[IO[bytes], Any]:
     except OSError as exc:
         raise UsageError(f"cannot read recording {path}: {exc.strerror or exc}") from None
     try:
+        from mcap.reader import make_reader
+
         return stream, make_reader(stream)
     except Exception as exc:
         stream.close()

@@ -269,13 +269,16 @@ class Rates:
     report_period_s: float = spec(0.200, min=0.001, max=10.0, unit="s")  # paper: 200 ms
     physics_period_s: float = spec(0.001, min=0.0001, max=0.1, unit="s")  # world step
     truth_period_s: float = spec(0.020, min=0.001, max=10.0, unit="s")  # sim/truth, 50 Hz
+    # ipc1/live/*: odometry, plan, wheels and scans for live viewers (Foxglove, ROS 2), 50 Hz,
+    # sent only while one is subscribed
+    live_period_s: float = spec(0.020, min=0.001, max=10.0, unit="s")
 
     def ticks(self, period_s: float) -> int:
         """A period as a whole number of servo ticks."""
         return round(period_s / self.servo_period_s)
 
     def check(self) -> None:
-        for name in ("kinematics_period_s", "mission_period_s", "report_period_s"):
+        for name in ("kinematics_period_s", "mission_period_s", "report_period_s", "live_period_s"):
             value = getattr(self, name)
             ratio = value / self.servo_period_s
             if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:

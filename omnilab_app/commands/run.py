@@ -223,17 +223,10 @@ class Run:
             truth = decode_truth(sample.payload.to_bytes())
         except BusError:
             return
+        from omnilab.recording import truth_record
+
         t = time.monotonic()  # IPC-1's clock (CLOCK_MONOTONIC), see docs/RECORDING.md
-        record = {
-            "t": t,
-            "x": truth.x,
-            "y": truth.y,
-            "heading": truth.heading,
-            "vx": truth.vx,
-            "vy": truth.vy,
-            "omega": truth.omega,
-            "t_world": truth.t,
-        }
+        record = truth_record(t, vars(truth))
         self.truth = record
         rec = self.recorder
         if rec is not None:

@@ -1,0 +1,191 @@
+"""`omnilab foxglove`: a Foxglove WebSocket server (foxglove-sdk) fed from the platform's Zenoh.
+
+Every topic of a recording is advertised at start with its schema (foxglove_live/view.py); the
+Zenoh subscriptions behind them are declared when a client subscribes and undeclared when the
+last one leaves. Records are turned into messages on Zenoh's threads (this process has no
+real-time loop) and logged at their own time, as in a recording. The world's geometry is fetched
+(a `sim/world` query) when a client wants /scene or /world and again every `WORLD_REFRESH_S`
+while one does, so an obstacle added or hidden by `omnilab fault` shows up.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping
+from types import FrameType
+from typing import IO, Any
+
+import foxglove
+import zenoh
+from foxglove.websocket import ChannelView, Client, ServerListener
+
+from foxglove_live.view import Demand, LiveView, topics
+from link.bus import BusError, decode_truth
+from link.keys import Keys
+from link.session import open_session
+from omnilab.recording import truth_record
+from omnilab.robot import Robot
+
+DEFAULT_PORT = 8765  # Foxglove's own default for a WebSocket connection
+WORLD_REFRESH_S = 2.0
+LIVE_SOURCES = ("odometry", "plan", "wheels", "sonar")  # IPC-1's ipc1/live/<channel>
+
+
+class _Listener(ServerListener):
+    """The SDK's ServerListener: subscriptions into `Demand`."""
+
+    def __init__(self, demand: Demand):
+        self.demand = demand
+
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        self.demand.subscribe(client.id, channel.topic)
+
+    def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
+        self.demand.unsubscribe(client.id, channel.topic)
+
+
+class FoxgloveLive:
+    """The server, its channels, and the Zenoh subscriptions that the demand asks for."""
+
+    def __init__(self, robot: Robot, *, host: str = "127.0.0.1", port: int = DEFAULT_PORT):
+        self.robot = robot
+        self.keys = Keys.of(robot.network)
+        self.context = foxglove.Context()
+        self.channels = {
+            topic: foxglove.Channel(topic, schema=schema, context=self.context)
+            for topic, schema in topics().items()
+        }
+        self.view = LiveView(robot, self._log)
+        self.demand = Demand(self._on_demand)
+        self._lock = threading.Lock()
+        self._subs: dict[str, Any] = {}
+        self.session = open_session(robot.network, "console")
+        self.server = foxglove.start_server(
+            name=f"omnilab {robot.name} ({robot.network.robot_id})",
+            host=host,
+            port=port,
+            context=self.context,
+            server_listener=_Listener(self.demand),
+        )
+        self._stop = threading.Event()
+        self._world_thread = threading.Thread(target=self._world_loop, daemon=True)
+        self._world_thread.start()
+
+    @property
+    def port(self) -> int:
+        return int(self.server.port)
+
+    # -- Zenoh side -----------------------------------------------------------------------------
+    def _log(self, topic: str, message: Mapping[str, Any], log_time_ns: int) -> None:
+        channel = self.channels.get(topic)
+        if channel is not None:
+            channel.log(dict(message), log_time=log_time_ns)
+
+    def _handlers(self) -> dict[str, tuple[str, Callable[[zenoh.Sample], None]]]:
+        k = self.keys
+        handlers: dict[str, tuple[str, Callable[[zenoh.Sample], None]]] = {
+            "report": (k.ipc1_status, self._json_source("report")),
+            "events": (k.ipc1_events, self._json_source("events")),
+            "truth": (k.sim_truth, self._on_truth),
+        }
+        for source in LIVE_SOURCES:
+            handlers[source] = (k.ipc1_live(source), self._json_source(source))
+        return handlers
+
+    def _json_source(self, source: str) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                record = json.loads(sample.payload.to_bytes())
+            except ValueError:
+                return  # a bad sample is dropped; the next one comes
+            if isinstance(record, dict):
+                self.view.record(source, float(record.get("t", time.monotonic())), record)
+
+        return on_sample
+
+    def _on_truth(self, sample: zenoh.Sample) -> None:
+        try:
+            truth = decode_truth(sample.payload.to_bytes())
+        except BusError:
+            return
+        t = time.monotonic()  # IPC-1's clock, as in a recording (docs/RECORDING.md)
+        self.view.record("truth", t, truth_record(t, vars(truth)))
+
+    def _on_demand(self, sources: frozenset[str]) -> None:
+        handlers = self._handlers()
+        with self._lock:
+            for source in list(self._subs):
+                if source not in sources:
+                    self._subs.pop(source).undeclare()
+            for source in sources:
+                if source in handlers and source not in self._subs:
+                    key, handler = handlers[source]
+                    self._subs[source] = self.session.declare_subscriber(key, handler)
+
+    def _world_loop(self) -> None:
+        while not self._stop.wait(0.2):
+            if "world" not in self.demand.sources:
+                continue
+            self.fetch_world()
+            self._stop.wait(WORLD_REFRESH_S)
+
+    def fetch_world(self) -> bool:
+        """Query the world's geometry once and log it; False if no world answered."""
+        for reply in self.session.get(self.keys.sim_world, timeout=1.0):
+            if reply.ok is None:
+                continue
+            try:
+                world = json.loads(reply.ok.payload.to_bytes())
+            except ValueError:
+                continue
+            if isinstance(world, dict):
+                self.view.record("world", time.monotonic(), world)
+                return True
+        return False
+
+    def close(self) -> None:
+        self._stop.set()
+        self._world_thread.join(timeout=2.0)
+        with self._lock:
+            for sub in self._subs.values():
+                sub.undeclare()
+            self._subs.clear()
+        self.server.stop()
+        self.session.close()
+
+
+def run_foxglove(
+    robot: Robot,
+    *,
+    host: str = "127.0.0.1",
+    port: int = DEFAULT_PORT,
+    duration_s: float | None = None,
+    out: IO[str] | None = None,
+) -> int:
+    """Serve until SIGINT/SIGTERM (or `duration_s`)."""
+    stream = out or sys.stdout
+    done = threading.Event()
+
+    def stop(_sig: int, _frame: FrameType | None) -> None:
+        done.set()
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    live = FoxgloveLive(robot, host=host, port=port)
+    try:
+        print(
+            f"[foxglove] serving robot '{robot.name}' on ws://{host}:{live.port} "
+            f"({len(live.channels)} topics); open it in the Foxglove app: "
+            "Open connection > Foxglove WebSocket",
+            file=stream,
+            flush=True,
+        )
+        done.wait(duration_s)
+    finally:
+        live.close()
+        for s, handler in old.items():
+            signal.signal(s, handler)
+    return 0
