@@ -63,7 +63,9 @@ class FoxgloveLive:
         self.demand = Demand(self._on_demand)
         self._lock = threading.Lock()
         self._subs: dict[str, Any] = {}
-        self.session = open_session(robot.network, "console")
+        self.session = open_session(
+            robot.network, "foxglove"
+        )  # listens: the console sees its token
         self.server = foxglove.start_server(
             name=f"omnilab {robot.name} ({robot.network.robot_id})",
             host=host,
@@ -74,6 +76,8 @@ class FoxgloveLive:
         self._stop = threading.Event()
         self._world_thread = threading.Thread(target=self._world_loop, daemon=True)
         self._world_thread.start()
+        # Declared once the server listens: `omnilab up` and its console see this one come up.
+        self.token = self.session.liveliness().declare_token(self.keys.alive("foxglove"))
 
     @property
     def port(self) -> int:
@@ -154,6 +158,7 @@ class FoxgloveLive:
             for sub in self._subs.values():
                 sub.undeclare()
             self._subs.clear()
+        self.token.undeclare()
         self.server.stop()
         self.session.close()
 

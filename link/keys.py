@@ -96,7 +96,7 @@ class Keys:
         return self._k("link/stats")
 
     def alive(self, process: str) -> str:
-        """Liveliness token of `process` (world, ipc1, ipc2, console)."""
+        """Liveliness token of `process` (world, ipc1, ipc2, foxglove, ros2)."""
         return self._k(f"alive/{process}")
 
     @property

@@ -22,7 +22,7 @@ import zenoh
 from omnilab.errors import ConfigError
 from omnilab.robot import Network
 
-PROCESSES = ("world", "ipc1", "ipc2", "console")
+PROCESSES = ("world", "ipc1", "ipc2", "foxglove", "ros2", "console")
 RECONNECT_MAX_S = 1.0  # the longest wait between attempts to reach a peer that went away [s]
 
 

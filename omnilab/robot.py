@@ -306,9 +306,12 @@ class Network:
     """Zenoh: where each process listens. Loopback only unless changed on purpose."""
 
     robot_id: str = spec("omni1")
-    world: str = spec("tcp/127.0.0.1:7447")
-    ipc1: str = spec("tcp/127.0.0.1:7448")
-    ipc2: str = spec("tcp/127.0.0.1:7449")
+    # 7450.. : a ROS 2 user's Zenoh router (rmw_zenoh's zenohd) keeps its default 7447 beside us
+    world: str = spec("tcp/127.0.0.1:7450")
+    ipc1: str = spec("tcp/127.0.0.1:7451")
+    ipc2: str = spec("tcp/127.0.0.1:7452")
+    foxglove: str = spec("tcp/127.0.0.1:7453")  # `omnilab foxglove`'s session (docs/ECOSYSTEM.md)
+    ros2: str = spec("tcp/127.0.0.1:7454")  # `omnilab ros2`'s session on the platform's side
     console: str = spec("")  # the console only connects by default
     lease_s: float = spec(1.0, min=0.1, max=60.0, unit="s")
     zenoh_config: str = spec("")  # optional JSON5 file merged in (TLS, user/password auth)
@@ -319,14 +322,21 @@ class Network:
 
     @property
     def endpoints(self) -> dict[str, str]:
-        return {"world": self.world, "ipc1": self.ipc1, "ipc2": self.ipc2, "console": self.console}
+        return {
+            "world": self.world,
+            "ipc1": self.ipc1,
+            "ipc2": self.ipc2,
+            "foxglove": self.foxglove,
+            "ros2": self.ros2,
+            "console": self.console,
+        }
 
     def check(self) -> None:
-        for name in ("world", "ipc1", "ipc2", "console"):
+        for name in self.endpoints:
             value = getattr(self, name)
             if value and "/" not in value:
                 raise FieldProblem(
-                    name, f"expected a Zenoh endpoint like 'tcp/127.0.0.1:7447', got {value!r}"
+                    name, f"expected a Zenoh endpoint like 'tcp/127.0.0.1:7450', got {value!r}"
                 )
         if not self.robot_id or any(c in self.robot_id for c in "/*$?# "):
             raise FieldProblem(

@@ -29,8 +29,10 @@ def free_port() -> int:
 
 
 def loopback_overrides(robot_id: str | None = None) -> list[str]:
-    """`--set` overrides that put world, IPC-1, IPC-2 and the console on free loopback ports."""
-    out = [f'network.{name}="tcp/127.0.0.1:{free_port()}"' for name in ("world", "ipc1", "ipc2")]
+    """`--set` overrides that put every listening process (world, IPC-1, IPC-2, the Foxglove and
+    ROS 2 servers) on free loopback ports."""
+    names = ("world", "ipc1", "ipc2", "foxglove", "ros2")
+    out = [f'network.{name}="tcp/127.0.0.1:{free_port()}"' for name in names]
     if robot_id:
         out.append(f'network.robot_id="{robot_id}"')
     return out

@@ -133,6 +133,8 @@ class NetBed:
             f'network.world="tcp/{self.address("world")}:7447"',
             f'network.ipc1="tcp/{self.address("ipc1")}:7448"',
             f'network.ipc2="tcp/{self.address("ipc2")}:7449"',
+            'network.foxglove=""',  # no viewers' servers on this bed
+            'network.ros2=""',
             'network.drive_bus="zenoh"',
             f'network.robot_id="{robot_id}"',
         ]

@@ -10,6 +10,7 @@ import time
 
 import pytest
 
+from omnilab.robot import Network
 from omnilab_app.launcher import ProcessGroup, free_port, loopback_overrides, wait_for
 
 
@@ -67,9 +68,9 @@ def test_logs_are_captured_per_child(tmp_path):
 
 def test_free_ports_are_loopback_and_not_the_defaults():
     ports = {free_port() for _ in range(5)}
-    assert not ports & {7447, 7448, 7449}
+    assert not ports & {int(e.rsplit(":", 1)[1]) for e in Network().endpoints.values() if e}
     overrides = loopback_overrides()
-    assert len(overrides) == 3
+    assert len(overrides) == 5
     assert all("tcp/127.0.0.1:" in o for o in overrides)
 
 
@@ -111,3 +112,29 @@ def test_omnilab_up_without_console_stops_on_a_signal(processes, net_overrides, 
     assert up.popen.returncode == 0, up.tail()
     assert wait_for(lambda: all(_gone(p) for p in pids), 10.0)
     assert "omnilab up: stopped" in up.tail(), up.tail()
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(120)
+def test_omnilab_up_with_foxglove_serves_a_viewer_and_stops_it_too(
+    processes, net_overrides, tmp_path
+):
+    """`omnilab up --foxglove PORT`: a fourth child serves the platform to Foxglove, comes up
+    like the hosts (its liveliness token) and stops with them."""
+    from foxglove_client import SUBPROTOCOL, watch
+
+    port = free_port()
+    sets = [a for o in net_overrides for a in ("--set", o)]
+    up = processes.start_omnilab(
+        "up",
+        ["up", "--no-console", *sets, "--foxglove", str(port), "--run-dir", str(tmp_path / "run")],
+    )
+    assert wait_for(lambda: "all processes up" in up.tail(), 60.0), up.tail()
+    assert "foxglove is up" in up.tail(), up.tail()
+    pids = [int(p) for p in re.findall(r"is up \(pid (\d+)", up.tail())]
+    assert len(pids) == 4, up.tail()
+    session = watch(f"ws://127.0.0.1:{port}", ["/report"], lambda s: "/report" in s.messages)
+    assert session.subprotocol == SUBPROTOCOL and session.messages["/report"], session
+    os.kill(up.pid, signal.SIGTERM)
+    assert wait_for(lambda: up.popen.poll() is not None, 30.0), up.tail()
+    assert wait_for(lambda: all(_gone(p) for p in pids), 10.0)

@@ -20,6 +20,8 @@ def test_peer_mode_loopback_endpoints_no_multicast(net_overrides: list[str]) -> 
     assert set(json.loads(conf.get_json("connect/endpoints"))) == {
         robot.network.world,
         robot.network.ipc2,
+        robot.network.foxglove,  # the viewers' servers listen too (their tokens are seen)
+        robot.network.ros2,
     }
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
     assert json.loads(conf.get_json("transport/link/tx/lease")) == 1000  # a hung peer: ~1 s

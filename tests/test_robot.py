@@ -111,7 +111,7 @@ def test_body_inertia_defaults_to_a_uniform_disk(robot):
             "must be a whole multiple of servo_period_s",
         ),
         (
-            'world = "tcp/127.0.0.1:7447" => world = "localhost"',
+            'world = "tcp/127.0.0.1:7450" => world = "localhost"',
             "network.world",
             "expected a Zenoh endpoint",
         ),

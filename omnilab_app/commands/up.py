@@ -25,13 +25,14 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from omnilab.errors import RunFailed
+from omnilab.errors import RunFailed, UsageError
 from omnilab.robot import load_robot
 from omnilab_app.cli import add_robot_options
 from omnilab_app.launcher import ProcessGroup
 
 ORDER = ("world", "ipc2", "ipc1")  # IPC-2 waits for the world (--world-timeout); IPC-1 for nobody
-COMMAND = {"world": "sim", "ipc2": "ipc2", "ipc1": "ipc1"}
+COMMAND = {"world": "sim", "ipc2": "ipc2", "ipc1": "ipc1", "foxglove": "foxglove"}
+FOXGLOVE_PORT = 8765  # Foxglove's default
 LEAVE_TIMEOUT_S = 3.0  # after SIGTERM/SIGHUP, the console's own exit may take this long
 
 
@@ -56,6 +57,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-console", action="store_true", help="start the processes only; stop on ctrl+c"
     )
+    parser.add_argument(
+        "--foxglove",
+        metavar="PORT",
+        nargs="?",
+        type=int,
+        const=FOXGLOVE_PORT,
+        default=None,
+        help=f"also serve the platform to the Foxglove app on ws://127.0.0.1:PORT "
+        f"(default {FOXGLOVE_PORT}; docs/ECOSYSTEM.md)",
+    )
+
+
+def children(args: argparse.Namespace) -> tuple[str, ...]:
+    """The children of this `omnilab up`: the three hosts and the optional viewers' servers."""
+    extra = ("foxglove",) if getattr(args, "foxglove", None) is not None else ()
+    return ORDER + extra
 
 
 def child_args(name: str, args: argparse.Namespace) -> list[str]:
@@ -69,6 +86,8 @@ def child_args(name: str, args: argparse.Namespace) -> list[str]:
         out += ["--world", str(Path(args.world).resolve())]
     if name == "ipc2":  # it waits for the world, which starts at the same time
         out += ["--world-timeout", f"{getattr(args, 'timeout', 20.0):g}"]
+    if name == "foxglove":
+        out += ["--port", str(args.foxglove)]
     return out
 
 
@@ -79,7 +98,8 @@ class Supervisor:
         self.args = args
         self.run_dir = run_dir
         self.group = ProcessGroup(run_dir)
-        self.restarts: dict[str, int] = dict.fromkeys(ORDER, 0)
+        self.names = children(args)
+        self.restarts: dict[str, int] = dict.fromkeys(self.names, 0)
         self.timeout_s: float = getattr(args, "timeout", 20.0)
         self._lock = threading.Lock()
         self._last: dict[str, Any] = {}
@@ -193,6 +213,8 @@ def start_failures(procs: dict[str, Any], seen: dict[str, Any], now_s: float) ->
 
 def run(args: argparse.Namespace) -> int:
     robot = load_robot(args.robot, args.overrides)
+    if args.foxglove is not None and not 0 < args.foxglove <= 65535:
+        raise UsageError(f"--foxglove {args.foxglove}: a port is 1..65535")
     if args.world:
         from sim.worldfile import load_world
 
@@ -232,12 +254,12 @@ def run(args: argparse.Namespace) -> int:
         def start_all() -> None:
             # All at once: start-up costs (imports, a session) overlap, so on a busy machine
             # the wait is the slowest child's, not the sum. IPC-2 waits for the world by itself.
-            for name in ORDER:
+            for name in sup.names:
                 sup.start(name)
 
         if args.no_console:
             start_all()
-            wait_alive(sup, robot, ORDER, args.timeout)
+            wait_alive(sup, robot, sup.names, args.timeout)
             print("omnilab up: all processes up; ctrl+c stops them")
             # Our own handler for ctrl+c too: started in the background by a script, SIGINT
             # comes ignored (POSIX), and Python keeps it so.
