@@ -69,3 +69,57 @@ def test_a_scan_becomes_the_sonar_message_and_one_cone_per_transducer(robot: Rob
     far = cones["lines"][1]["points"][1]  # no echo: out to max range
     reach = math.hypot(far["x"] - other.x_m, far["y"] - other.y_m)
     assert math.isclose(reach, robot.sonar.max_range_m)
+
+
+def _field_exists(schema: dict[str, Any], path: list[str]) -> bool:
+    """`path` (field names, [i] indices stripped) leads somewhere in the JSON schema."""
+    node = schema
+    for name in path:
+        props = node.get("properties", {})
+        if name in props:
+            node = props[name]
+            if node.get("type") == "array":
+                node = node.get("items", {})
+        elif "additionalProperties" in node:
+            node = node["additionalProperties"]
+        else:
+            return False
+    return True
+
+
+def test_the_shipped_layout_uses_only_topics_and_fields_that_exist() -> None:
+    # docs/foxglove-layout.json is for the live view and for recordings alike: every topic it
+    # names is a live topic (hence a recording's), every plotted field is in that topic's schema,
+    # and every serial-line counter it plots is one the line counts (link.endpoint.LinkStats).
+    import dataclasses
+    import json
+    import re
+    from pathlib import Path
+
+    from link.endpoint import LinkStats
+
+    layout = json.loads(
+        (Path(__file__).parent.parent / "docs" / "foxglove-layout.json").read_text()
+    )
+    live = topics()
+    panels = layout["configById"]
+    named: list[str] = []
+    for panel in panels.values():
+        named += [p["value"] for p in panel.get("paths", [])]
+        named += list(panel.get("topics", {}))
+        named += [panel[k] for k in ("topicToRender", "topicPath") if k in panel]
+    assert named
+    counters = {f.name for f in dataclasses.fields(LinkStats)}
+    for item in named:
+        topic, _, rest = item.partition(".")
+        assert topic in live, item
+        fields = [re.sub(r"\[\d+\]$", "", f) for f in rest.split(".")] if rest else []
+        assert _field_exists(live[topic], fields), item
+        if topic == "/link" and fields[:1] == ["stats"]:
+            assert fields[1] in counters, item
+
+    # The split tree names only panels that are configured.
+    def leaves(node: Any) -> list[str]:
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+    assert set(leaves(layout["layout"])) == set(panels)
