@@ -30,7 +30,7 @@ from link.commands import (
     request_from_dict,
 )
 from omnilab.errors import OmnilabError
-from omnilab.geometry import Pose2D, wrap_angle
+from omnilab.geometry import Pose2D, Twist, wrap_angle
 from omnilab.robot import Robot
 from omnilab.runtime import EventFlag
 
@@ -261,6 +261,20 @@ def _jog(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     return {"dir": direction.name.lower(), "speed_m_s": c.jog.speed_m_s}
 
 
+def _velocity(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
+    _not_estop(c, "velocity")
+    _no_mission(c, "velocity")
+    a = cmd.args
+    clamped = c.jog.command_velocity(Twist(float(a["vx"]), float(a["vy"]), float(a["omega"])))
+    target = c.jog.target()
+    return {
+        "clamped": clamped,
+        "vx": target.vx_m_s,
+        "vy": target.vy_m_s,
+        "omega": target.omega_rad_s,
+    }
+
+
 def _stop(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     c.jog.stop()
     aborted = c.mission.running
@@ -393,6 +407,7 @@ def _status(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
 
 _APPLY = {
     "jog": _jog,
+    "velocity": _velocity,
     "stop": _stop,
     "speed": _speed,
     "pose": _pose,

@@ -635,7 +635,7 @@ class Controller:
                 age_s=(t_s - link.last_frame_t_s) if math.isfinite(link.last_frame_t_s) else None,
                 stats=dict(link.stats),
             ),
-            jog=JogReport(self.jog.speed_m_s, self.jog.active_command.name.lower()),
+            jog=JogReport(self.jog.speed_m_s, self.jog.label, self.jog.clamped),
             odometer=OdometerReport(self.odometer.distance_m, self.odometer.rotation_rad),
             overload=OverloadReport(self.overload.tripped is not None, self.trip_message),
             teach_points=len(self.teach_points),

@@ -16,6 +16,10 @@ Design
   the direction of a diagonal is kept while ramping), the yaw rate by at most max_turn_accel * dt.
 * A speed above the robot's limit is refused with a UsageError saying the limit and its key (the
   command edge replies with that reason); the current speed is never exceeded or silently changed.
+* A velocity command (`command_velocity`, ROS 2's /cmd_vel through `omnilab ros2`) is a target
+  twist instead of a direction, under the same deadman and ramps; one beyond the robot's limits is
+  clamped to them (the linear vector scaled, keeping its direction) and counted, as
+  ros2_controllers' speed limiter does, instead of refused: a stream of them is a joystick.
 """
 
 from __future__ import annotations
@@ -93,6 +97,8 @@ class JogController:
         if speed_m_s is not None:
             self.set_speed(speed_m_s)
         self._command = JogCommand.STOP
+        self._velocity: Twist | None = None  # a velocity command's target, instead of a direction
+        self.clamped = 0  # velocity commands beyond the limits, clamped to them
         self._age_s = math.inf  # time since the last command [s]
         self._vx = 0.0  # [m/s] body frame
         self._vy = 0.0
@@ -132,7 +138,28 @@ class JogController:
     def command(self, command: JogCommand) -> None:
         """A key press (or its repeat): new target, deadman restarted."""
         self._command = command
+        self._velocity = None
         self._age_s = 0.0
+
+    def command_velocity(self, twist: Twist) -> bool:
+        """A velocity command: `twist` (body frame) is the target, within the robot's limits
+        (limits.max_speed_m_s on the linear vector, limits.max_turn_rate on the yaw rate); True
+        when it had to be clamped. Deadman restarted, ramps as for a key."""
+        vx, vy, omega = twist.vx_m_s, twist.vy_m_s, twist.omega_rad_s
+        clamped = False
+        speed, limit = math.hypot(vx, vy), self.limits.max_speed_m_s
+        if speed > limit:
+            vx, vy = vx * limit / speed, vy * limit / speed
+            clamped = True
+        turn_limit = self.limits.max_turn_rate_rad_s
+        if abs(omega) > turn_limit:
+            omega = math.copysign(turn_limit, omega)
+            clamped = True
+        self.clamped += clamped
+        self._command = JogCommand.STOP
+        self._velocity = Twist(vx, vy, omega)
+        self._age_s = 0.0
+        return clamped
 
     def stop(self) -> None:
         """Ramp to rest (the STOP key)."""
@@ -141,6 +168,7 @@ class JogController:
     def halt(self) -> None:
         """Zero at once, no ramp (emergency stop, leaving jog mode)."""
         self._command = JogCommand.STOP
+        self._velocity = None
         self._age_s = math.inf
         self._vx = self._vy = self._omega = 0.0
 
@@ -148,6 +176,23 @@ class JogController:
     def active_command(self) -> JogCommand:
         """The command in force now (STOP once the deadman has expired)."""
         return self._command if self._age_s < self.deadman_s else JogCommand.STOP
+
+    @property
+    def asked(self) -> bool:
+        """A command that moves the robot is in force (a direction, or a velocity not zero)."""
+        if self._age_s >= self.deadman_s:
+            return False
+        v = self._velocity
+        if v is not None:
+            return bool(v.vx_m_s or v.vy_m_s or v.omega_rad_s)
+        return self._command is not JogCommand.STOP
+
+    @property
+    def label(self) -> str:
+        """What drives the jog, for the mode and the report: a direction, or `velocity`."""
+        if self._velocity is not None and self._age_s < self.deadman_s:
+            return "velocity"
+        return self.active_command.name.lower()
 
     @property
     def twist(self) -> Twist:
@@ -159,6 +204,8 @@ class JogController:
 
     def target(self) -> Twist:
         """The twist the ramp is heading for."""
+        if self._velocity is not None:
+            return self._velocity if self._age_s < self.deadman_s else Twist.zero()
         ux, uy, turn = self.active_command.value
         return Twist(ux * self._speed_m_s, uy * self._speed_m_s, turn * self._turn_rate_rad_s)
 

@@ -707,10 +707,10 @@ class JogStep:
                 self.active = False
             return
         twist = jog.step(self.period_s)
-        active = not jog.at_rest or jog.active_command.name != "STOP"
+        active = not jog.at_rest or jog.asked
         if active:
             self.planning.set_jog(twist)
-            self.c.set_mode(Mode.JOG, jog.active_command.name.lower())
+            self.c.set_mode(Mode.JOG, jog.label)
         elif self.active:
             self.planning.set_jog(None)
             self.c.set_mode(Mode.IDLE, "jog at rest")

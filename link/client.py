@@ -38,6 +38,7 @@ from link.commands import (
     StartRequest,
     StopRequest,
     TeachRequest,
+    VelocityRequest,
 )
 from link.keys import Keys
 from link.report import Ipc1Report, ReportError
@@ -142,6 +143,10 @@ class Ipc1Client:
     def jog(self, direction: str) -> dict[str, Any]:
         """forward, back, left, right, forward_left, ..., ccw, cw, stop (repeat: deadman)."""
         return self.send(JogRequest(direction))
+
+    def velocity(self, vx_m_s: float, vy_m_s: float, omega_rad_s: float) -> dict[str, Any]:
+        """Jog at a body twist (repeat within limits.jog_deadman_s, or it ramps to rest)."""
+        return self.send(VelocityRequest(vx_m_s, vy_m_s, omega_rad_s))
 
     def stop(self) -> dict[str, Any]:
         return self.send(StopRequest())

@@ -53,6 +53,17 @@ class JogRequest(Request):
 
 
 @dataclass(frozen=True)
+class VelocityRequest(Request):
+    """A body twist to jog at (ROS 2's /cmd_vel through `omnilab ros2`): under the jog's
+    deadman, clamped to the robot's limits."""
+
+    cmd: ClassVar[str] = "velocity"
+    vx: float  # [m/s] body frame, forward
+    vy: float  # [m/s] body frame, left
+    omega: float  # [rad/s] counter-clockwise
+
+
+@dataclass(frozen=True)
 class StopRequest(Request):
     cmd: ClassVar[str] = "stop"
 
@@ -126,6 +137,7 @@ REQUESTS: dict[str, type[Request]] = {
     cls.cmd: cls
     for cls in (
         JogRequest,
+        VelocityRequest,
         StopRequest,
         SpeedRequest,
         PoseRequest,

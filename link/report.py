@@ -92,7 +92,8 @@ class LinkReport:
 @dataclass(frozen=True)
 class JogReport:
     speed_m_s: float = 0.0
-    command: str = "stop"
+    command: str = "stop"  # a direction, or "velocity" (a velocity command in force)
+    velocity_clamps: int = 0  # velocity commands beyond the limits, clamped to them
 
 
 @dataclass(frozen=True)

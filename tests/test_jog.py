@@ -163,3 +163,36 @@ def test_parse_names_and_refuses_unknown(robot: Robot) -> None:
     with pytest.raises(UsageError) as info:
         JogCommand.parse("up")
     assert "forward" in str(info.value)
+
+
+def test_a_velocity_command_is_reached_at_max_accel_and_falls_to_rest_with_the_deadman(
+    robot: Robot,
+) -> None:
+    # /cmd_vel 0.3 m/s forward, 0.2 m/s left: |v| = 0.361 m/s, reached at 1 m/s^2 in 0.361 s
+    # (the ramp is a vector limit: the direction holds), then held until the deadman (0.6 s).
+    jog = JogController(robot.limits)
+    assert jog.command_velocity(Twist(0.3, 0.2, 0.5)) is False  # within every limit
+    assert jog.label == "velocity" and jog.asked
+    ramp = run(jog, 0.37)
+    assert ramp[-1] == Twist(0.3, 0.2, 0.5)
+    assert all(abs(t.vy_m_s * 0.3 - t.vx_m_s * 0.2) < 1e-12 for t in ramp)  # along (0.3, 0.2)
+    run(jog, 0.24)  # 0.61 s since the command
+    assert jog.target() == Twist.zero() and not jog.asked
+    run(jog, 0.4)
+    assert jog.at_rest
+
+
+def test_a_velocity_beyond_the_limits_is_clamped_to_them_and_counted(robot: Robot) -> None:
+    # 3 m/s at 45 deg with 10 rad/s: the linear vector is scaled to max_speed (0.8 m/s, still at
+    # 45 deg), the yaw rate clamped to 120 deg/s; each clamped command is counted.
+    lim = robot.limits
+    jog = JogController(lim)
+    assert jog.command_velocity(Twist(3.0 / math.sqrt(2), 3.0 / math.sqrt(2), -10.0)) is True
+    target = jog.target()
+    assert speed(target) == pytest.approx(lim.max_speed_m_s)
+    assert target.vx_m_s == pytest.approx(target.vy_m_s)
+    assert target.omega_rad_s == pytest.approx(-lim.max_turn_rate_rad_s)
+    jog.command_velocity(Twist(0.1, 0.0, 0.0))
+    assert jog.clamped == 1
+    jog.command(JogCommand.BACK)  # a key replaces the velocity command
+    assert jog.label == "back" and jog.target().vx_m_s < 0

@@ -18,11 +18,13 @@ from link.commands import (
     SpeedRequest,
     StartRequest,
     TeachRequest,
+    VelocityRequest,
     request_from_dict,
 )
 
 SAMPLES: list[Request] = [
     JogRequest("forward_left"),
+    VelocityRequest(0.2, -0.1, 0.5),
     SpeedRequest(0.35),
     PoseRequest(1.0, -2.0, 1.5708),
     TeachRequest("save", "points.jsonl"),
