@@ -11,6 +11,7 @@ Conventions (REP-103): body frame x forward, y left, z up; angles counter-clockw
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -301,6 +302,36 @@ class Serial:
     max_age_s: float = spec(0.5, min=0.001, max=60.0, unit="s")  # older scans are stale
 
 
+_ROS_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Ros2:
+    """`omnilab ros2`: how the robot looks to a ROS 2 system on rmw_zenoh (docs/ECOSYSTEM.md)."""
+
+    router: str = spec("tcp/127.0.0.1:7447")  # the ROS side's Zenoh router: rmw_zenoh's default
+    domain_id: int = spec(0, min=0, max=232)  # ROS_DOMAIN_ID
+    namespace: str = spec("/")  # "/" or "/robot1": every topic under it
+    node_name: str = spec("omnilab")
+    odom_frame: str = spec("odom")  # /odom's frame, parent of base_frame in /tf
+    base_frame: str = spec("base_link")
+    world_frame: str = spec("world")  # /ground_truth's frame (the room's)
+
+    def check(self) -> None:
+        if self.router and "/" not in self.router:
+            raise FieldProblem("router", f"expected a Zenoh endpoint, got {self.router!r}")
+        parts = self.namespace.split("/")
+        if self.namespace != "/" and (
+            parts[0] or not all(_ROS_NAME.fullmatch(p) for p in parts[1:])
+        ):
+            raise FieldProblem(
+                "namespace", f"expected '/' or like '/robot1', got {self.namespace!r}"
+            )
+        for name in ("node_name", "odom_frame", "base_frame", "world_frame"):
+            if not _ROS_NAME.fullmatch(getattr(self, name)):
+                raise FieldProblem(name, "a ROS name: letters, digits and '_', not first a digit")
+
+
 @dataclass(frozen=True, kw_only=True)
 class Network:
     """Zenoh: where each process listens. Loopback only unless changed on purpose."""
@@ -360,6 +391,7 @@ class Robot:
     rates: Rates = spec(default_factory=Rates)
     serial: Serial = spec(default_factory=Serial)
     network: Network = spec(default_factory=Network)
+    ros2: Ros2 = spec(default_factory=Ros2)
     source: str = field(default="<memory>", init=False, compare=False)
 
     @property

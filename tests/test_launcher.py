@@ -116,23 +116,25 @@ def test_omnilab_up_without_console_stops_on_a_signal(processes, net_overrides, 
 
 @pytest.mark.integration
 @pytest.mark.timeout(120)
-def test_omnilab_up_with_foxglove_serves_a_viewer_and_stops_it_too(
+def test_omnilab_up_with_the_viewers_serves_them_and_stops_them_too(
     processes, net_overrides, tmp_path
 ):
-    """`omnilab up --foxglove PORT`: a fourth child serves the platform to Foxglove, comes up
-    like the hosts (its liveliness token) and stops with them."""
+    """`omnilab up --foxglove PORT --ros2`: two more children, the Foxglove server and the ROS 2
+    bridge (its router on a free port where nothing listens: it keeps trying), come up like
+    the hosts (their liveliness tokens) and stop with them."""
     from foxglove_client import SUBPROTOCOL, watch
 
     port = free_port()
-    sets = [a for o in net_overrides for a in ("--set", o)]
+    router = f'ros2.router="tcp/127.0.0.1:{free_port()}"'
+    sets = [a for o in [*net_overrides, router] for a in ("--set", o)]
+    run_dir = str(tmp_path / "run")
     up = processes.start_omnilab(
-        "up",
-        ["up", "--no-console", *sets, "--foxglove", str(port), "--run-dir", str(tmp_path / "run")],
+        "up", ["up", "--no-console", *sets, "--foxglove", str(port), "--ros2", "--run-dir", run_dir]
     )
     assert wait_for(lambda: "all processes up" in up.tail(), 60.0), up.tail()
-    assert "foxglove is up" in up.tail(), up.tail()
+    assert "foxglove is up" in up.tail() and "ros2 is up" in up.tail(), up.tail()
     pids = [int(p) for p in re.findall(r"is up \(pid (\d+)", up.tail())]
-    assert len(pids) == 4, up.tail()
+    assert len(pids) == 5, up.tail()
     session = watch(f"ws://127.0.0.1:{port}", ["/report"], lambda s: "/report" in s.messages)
     assert session.subprotocol == SUBPROTOCOL and session.messages["/report"], session
     os.kill(up.pid, signal.SIGTERM)

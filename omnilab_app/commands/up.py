@@ -31,7 +31,7 @@ from omnilab_app.cli import add_robot_options
 from omnilab_app.launcher import ProcessGroup
 
 ORDER = ("world", "ipc2", "ipc1")  # IPC-2 waits for the world (--world-timeout); IPC-1 for nobody
-COMMAND = {"world": "sim", "ipc2": "ipc2", "ipc1": "ipc1", "foxglove": "foxglove"}
+COMMAND = {"world": "sim", "ipc2": "ipc2", "ipc1": "ipc1", "foxglove": "foxglove", "ros2": "ros2"}
 FOXGLOVE_PORT = 8765  # Foxglove's default
 LEAVE_TIMEOUT_S = 3.0  # after SIGTERM/SIGHUP, the console's own exit may take this long
 
@@ -67,11 +67,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help=f"also serve the platform to the Foxglove app on ws://127.0.0.1:PORT "
         f"(default {FOXGLOVE_PORT}; docs/ECOSYSTEM.md)",
     )
+    parser.add_argument(
+        "--ros2",
+        action="store_true",
+        help="also run the ROS 2 bridge (`omnilab ros2`: a node on the router at ros2.router)",
+    )
 
 
 def children(args: argparse.Namespace) -> tuple[str, ...]:
     """The children of this `omnilab up`: the three hosts and the optional viewers' servers."""
-    extra = ("foxglove",) if getattr(args, "foxglove", None) is not None else ()
+    extra: tuple[str, ...] = ("foxglove",) if getattr(args, "foxglove", None) is not None else ()
+    extra += ("ros2",) if getattr(args, "ros2", False) else ()
     return ORDER + extra
 
 
