@@ -35,6 +35,7 @@ ALL = (
     "virtual",
     "system",
     "platform",
+    "viewers",
     "console",
 )
 

@@ -11,12 +11,10 @@ while one does, so an obstacle added or hidden by `omnilab fault` shows up.
 from __future__ import annotations
 
 import json
-import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
-from types import FrameType
 from typing import IO, Any
 
 import foxglove
@@ -26,9 +24,10 @@ from foxglove.websocket import ChannelView, Client, ServerListener
 from foxglove_live.view import Demand, LiveView, topics
 from link.bus import BusError, decode_truth
 from link.keys import Keys
-from link.session import open_session
+from link.session import DemandedSubscriptions, open_session
 from omnilab.recording import truth_record
 from omnilab.robot import Robot
+from omnilab.runtime import wait_for_stop
 
 DEFAULT_PORT = 8765  # Foxglove's own default for a WebSocket connection
 WORLD_REFRESH_S = 2.0
@@ -60,12 +59,10 @@ class FoxgloveLive:
             for topic, schema in topics().items()
         }
         self.view = LiveView(robot, self._log)
-        self.demand = Demand(self._on_demand)
-        self._lock = threading.Lock()
-        self._subs: dict[str, Any] = {}
-        self.session = open_session(
-            robot.network, "foxglove"
-        )  # listens: the console sees its token
+        # Its own endpoint (network.foxglove): the console and `omnilab up` see its token.
+        self.session = open_session(robot.network, "foxglove")
+        self.sources = DemandedSubscriptions(self.session, self._handlers())
+        self.demand = Demand(self.sources.want)
         self.server = foxglove.start_server(
             name=f"omnilab {robot.name} ({robot.network.robot_id})",
             host=host,
@@ -119,17 +116,6 @@ class FoxgloveLive:
         t = time.monotonic()  # IPC-1's clock, as in a recording (docs/RECORDING.md)
         self.view.record("truth", t, truth_record(t, vars(truth)))
 
-    def _on_demand(self, sources: frozenset[str]) -> None:
-        handlers = self._handlers()
-        with self._lock:
-            for source in list(self._subs):
-                if source not in sources:
-                    self._subs.pop(source).undeclare()
-            for source in sources:
-                if source in handlers and source not in self._subs:
-                    key, handler = handlers[source]
-                    self._subs[source] = self.session.declare_subscriber(key, handler)
-
     def _world_loop(self) -> None:
         while not self._stop.wait(0.2):
             if "world" not in self.demand.sources:
@@ -154,10 +140,7 @@ class FoxgloveLive:
     def close(self) -> None:
         self._stop.set()
         self._world_thread.join(timeout=2.0)
-        with self._lock:
-            for sub in self._subs.values():
-                sub.undeclare()
-            self._subs.clear()
+        self.sources.close()
         self.token.undeclare()
         self.server.stop()
         self.session.close()
@@ -172,25 +155,16 @@ def run_foxglove(
     out: IO[str] | None = None,
 ) -> int:
     """Serve until SIGINT/SIGTERM (or `duration_s`)."""
-    stream = out or sys.stdout
-    done = threading.Event()
-
-    def stop(_sig: int, _frame: FrameType | None) -> None:
-        done.set()
-
-    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     live = FoxgloveLive(robot, host=host, port=port)
     try:
         print(
             f"[foxglove] serving robot '{robot.name}' on ws://{host}:{live.port} "
             f"({len(live.channels)} topics); open it in the Foxglove app: "
             "Open connection > Foxglove WebSocket",
-            file=stream,
+            file=out or sys.stdout,
             flush=True,
         )
-        done.wait(duration_s)
+        wait_for_stop(duration_s)
     finally:
         live.close()
-        for s, handler in old.items():
-            signal.signal(s, handler)
     return 0

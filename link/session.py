@@ -13,7 +13,7 @@ import contextlib
 import json
 import re
 import threading
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -140,3 +140,36 @@ def close_all(declared: list[Any], session: zenoh.Session | None) -> None:
     if session is not None:
         with contextlib.suppress(Exception):
             session.close()
+
+
+class DemandedSubscriptions:
+    """Zenoh subscriptions held only while wanted: `want(names)` declares the subscriptions
+    of the names newly wanted and undeclares the others (the viewers' servers subscribe to a
+    platform source only while a viewer asks for something it feeds). Thread-safe: demand
+    changes come from other libraries' threads."""
+
+    def __init__(
+        self, session: zenoh.Session, sources: dict[str, tuple[str, Callable[[zenoh.Sample], None]]]
+    ):
+        self.session = session
+        self.sources = sources  # name -> (key expression, callback)
+        self._subs: dict[str, Any] = {}
+        self._lock = threading.Lock()
+
+    @property
+    def active(self) -> frozenset[str]:
+        with self._lock:
+            return frozenset(self._subs)
+
+    def want(self, names: Iterable[str]) -> None:
+        wanted = {n for n in names if n in self.sources}
+        with self._lock:
+            for name in list(self._subs):
+                if name not in wanted:
+                    self._subs.pop(name).undeclare()
+            for name in wanted - set(self._subs):
+                key, callback = self.sources[name]
+                self._subs[name] = self.session.declare_subscriber(key, callback)
+
+    def close(self) -> None:
+        self.want(())

@@ -602,3 +602,29 @@ def try_realtime(priority: int = 50) -> str:
     if not lo <= priority <= hi:
         return f"SCHED_FIFO priority {priority} outside {lo}..{hi}"
     return f"the tick thread will ask for SCHED_FIFO priority {priority}"
+
+
+def wait_for_stop(duration_s: float | None = None, poll_s: float = 0.2) -> None:
+    """Block the main thread until SIGINT or SIGTERM (or `duration_s`), then give the signals'
+    handlers back: the whole life of a process whose work runs in callbacks (the viewers'
+    servers). The handler only sets a flag that the main thread polls between sleeps: an
+    `Event.set` in a handler can wait forever for the lock of the very `Event.wait` it
+    interrupted (see `Scheduler.stop`)."""
+    import signal
+
+    stopped = [False]
+
+    def stop(_sig: int, _frame: Any) -> None:
+        stopped[0] = True
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        deadline = None if duration_s is None else time.monotonic() + duration_s
+        while not stopped[0]:
+            left = poll_s if deadline is None else min(poll_s, deadline - time.monotonic())
+            if left <= 0:
+                return
+            time.sleep(left)
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)

@@ -20,12 +20,10 @@ from __future__ import annotations
 import contextlib
 import json
 import queue
-import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
-from types import FrameType
 from typing import IO, Any
 
 import zenoh
@@ -34,9 +32,10 @@ import zenoh.ext
 from link.bus import BusError, decode_truth
 from link.client import Ipc1Client
 from link.keys import Keys
-from link.session import open_session
+from link.session import DemandedSubscriptions, open_session
 from omnilab.recording import truth_record
 from omnilab.robot import Robot
+from omnilab.runtime import wait_for_stop
 from ros2_bridge.face import RosFace, RosTopic
 from ros2_bridge.messages import decode_twist
 from ros2_bridge.rmw import (
@@ -162,8 +161,7 @@ class Ros2Bridge:
         self.counts = {"cmd_vel": 0, "cmd_vel_bad": 0, "cmd_refused": 0, "published": 0}
         self.client = Ipc1Client(self.platform, self.keys)
         self._cmds: queue.Queue[tuple[float, float, float] | None] = queue.Queue(maxsize=1)
-        self._lock = threading.Lock()
-        self._sources: dict[str, Any] = {}
+        self.sources = DemandedSubscriptions(self.platform, self._handlers())
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._send_commands, daemon=True)
         self._worker.start()
@@ -194,15 +192,7 @@ class Ros2Bridge:
         }
 
     def _update_sources(self) -> None:
-        wanted = self._wanted()
-        handlers = self._handlers()
-        with self._lock:
-            for source in list(self._sources):
-                if source not in wanted:
-                    self._sources.pop(source).undeclare()
-            for source in wanted - set(self._sources):
-                key, handler = handlers[source]
-                self._sources[source] = self.platform.declare_subscriber(key, handler)
+        self.sources.want(self._wanted())
 
     # -- platform -> ROS ------------------------------------------------------------------------
     def _publish(self, messages: list[tuple[RosTopic, bytes]]) -> None:
@@ -265,10 +255,7 @@ class Ros2Bridge:
     def close(self) -> None:
         self._stop.set()
         self._worker.join(timeout=2.0)
-        with self._lock:
-            for sub in self._sources.values():
-                sub.undeclare()
-            self._sources.clear()
+        self.sources.close()
         self.cmd_sub.undeclare()
         self.cmd_token.undeclare()
         for pub in self.publishers.values():
@@ -282,13 +269,6 @@ class Ros2Bridge:
 
 def run_ros2(robot: Robot, *, duration_s: float | None = None, out: IO[str] | None = None) -> int:
     """Bridge until SIGINT/SIGTERM (or `duration_s`)."""
-    stream = out or sys.stdout
-    done = threading.Event()
-
-    def stop(_sig: int, _frame: FrameType | None) -> None:
-        done.set()
-
-    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     bridge = Ros2Bridge(robot)
     try:
         cfg = robot.ros2
@@ -296,12 +276,10 @@ def run_ros2(robot: Robot, *, duration_s: float | None = None, out: IO[str] | No
             f"[ros2] node {cfg.namespace.rstrip('/')}/{cfg.node_name} on domain {cfg.domain_id} "
             f"via the router at {cfg.router or '(none)'}: "
             f"{len(bridge.publishers)} publishers, /cmd_vel subscribed (rmw_zenoh, ROS 2 Jazzy)",
-            file=stream,
+            file=out or sys.stdout,
             flush=True,
         )
-        done.wait(duration_s)
+        wait_for_stop(duration_s)
     finally:
         bridge.close()
-        for s, handler in old.items():
-            signal.signal(s, handler)
     return 0

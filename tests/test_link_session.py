@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import pytest
@@ -73,3 +74,32 @@ def test_an_unreadable_zenoh_config_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as err:
         zenoh_config(robot.network, "ipc1")
     assert "bad.json5" in str(err.value)
+
+
+def test_demanded_subscriptions_receive_only_while_wanted(net_robot: Robot) -> None:
+    # Two sessions on loopback: a source's samples arrive while it is wanted, and not after.
+    import zenoh
+
+    from link.session import DemandedSubscriptions
+
+    got: list[bytes] = []
+    with (
+        open_session(net_robot.network, "world") as pub_side,
+        open_session(net_robot.network, "console") as sub_side,
+    ):
+        demand = DemandedSubscriptions(
+            sub_side, {"a": ("demo/a", lambda s: got.append(s.payload.to_bytes()))}
+        )
+        demand.want({"a", "unknown"})  # a name without a source is ignored
+        assert demand.active == {"a"}
+        pub = pub_side.declare_publisher("demo/a", reliability=zenoh.Reliability.RELIABLE)
+        assert wait_for(lambda: (pub.put(b"x"), bool(got))[1], 10.0)
+        demand.want(())
+        assert demand.active == frozenset()
+        got.clear()
+        for _ in range(5):
+            pub.put(b"y")
+        time.sleep(0.3)  # a sample in flight would have landed by now
+        assert got == []
+        pub.undeclare()
+        demand.close()

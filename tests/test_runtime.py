@@ -290,3 +290,27 @@ def test_sparse_task_due_now_runs_every_tick_and_idle_ones_never():
     sched.run(max_ticks=5)
     assert busy == [0, 1, 2, 3, 4]
     assert idle == []
+
+
+def test_wait_for_stop_returns_on_sigterm_and_gives_the_handler_back():
+    # The viewers' servers' main thread: a SIGTERM ends the wait (well before its 30 s), and
+    # the handler that was there before is there again afterwards.
+    import os
+    import signal
+    import threading
+
+    from omnilab.runtime import wait_for_stop
+
+    before = signal.getsignal(signal.SIGTERM)
+    timer = threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGTERM))
+    timer.start()
+    t0 = time.monotonic()
+    try:
+        wait_for_stop(30.0, poll_s=0.05)
+    finally:
+        timer.cancel()
+    assert time.monotonic() - t0 < 10.0
+    assert signal.getsignal(signal.SIGTERM) is before
+    t0 = time.monotonic()
+    wait_for_stop(0.2, poll_s=0.05)  # no signal: the duration ends it
+    assert time.monotonic() - t0 >= 0.2
