@@ -390,12 +390,11 @@ class MissionRunner:
             if self.cause is not PauseCause.DRIVE_LOST:
                 # Paused for the way ahead already: that pause's own wait applies once back.
                 self._cause_before_loss = self.cause
-                self.cause = PauseCause.DRIVE_LOST
-                self.c.set_mode(Mode.PAUSED, PauseCause.DRIVE_LOST.value)
+                self._change_cause(t_s, PauseCause.DRIVE_LOST)
             return
         if self.cause is PauseCause.DRIVE_LOST and self._cause_before_loss is not None:
-            self.cause, self._cause_before_loss = self._cause_before_loss, None
-            self.c.set_mode(Mode.PAUSED, self.cause.value)
+            before, self._cause_before_loss = self._cause_before_loss, None
+            self._change_cause(t_s, before)
         it = self._interrupted
         direction = it.direction_rad if it is not None else None
         # Clear means: room to get back to the plan's cruise speed and still stop in time, so a
@@ -407,14 +406,27 @@ class MissionRunner:
             return
         if reason is not None:
             if reason is not self.cause:
-                self.cause = reason
-                self.c.set_mode(Mode.PAUSED, reason.value)
+                self._change_cause(t_s, reason)
             self._clear_since = None
             return
         if self._clear_since is None:
             self._clear_since = t_s
         if t_s - self._clear_since >= self.hold_s - 1e-9:
             self._resume(t_s, "clear")
+
+    def _change_cause(self, t_s: float, cause: PauseCause) -> None:
+        """A pause goes on for another reason (a drive hold, then "cannot see"...): the mode
+        says it, and a `pause_cause` event, so a log shows why the robot still waits."""
+        was = self.cause
+        self.cause = cause
+        self.c.set_mode(Mode.PAUSED, cause.value)
+        self.c.emit(
+            "pause_cause",
+            t_s,
+            cause=cause.value,
+            was=None if was is None else was.value,
+            task_index=self.task_index,
+        )
 
     # -- obstacle check -------------------------------------------------------------------------
     def stop_distance_m(self, speed_m_s: float) -> float:

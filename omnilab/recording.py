@@ -247,7 +247,7 @@ WORLD_FRAME = "world"
 
 # Event kinds and their Foxglove log level.
 _ERROR_EVENTS = {"estop", "task_failed", "mission_aborted", "mission_failed"}
-_WARN_EVENTS = {"pause", "link_down", "replan", "obstacle"}
+_WARN_EVENTS = {"pause", "pause_cause", "link_down", "replan", "obstacle"}
 
 
 def channel_name(channel: str) -> str:

@@ -418,3 +418,35 @@ def test_a_world_stopped_for_0_3_s_under_a_jog_is_a_hold_not_an_estop(stack: Sta
         assert moved > 0.09, f"moved {moved:.3f} m after the hold{stack.logs()}"
     finally:
         status.close()
+
+
+def test_a_pause_whose_cause_changes_says_so_and_keeps_its_own_wait(robot: Robot) -> None:
+    # Paused for a box (it appears at 2 s, ahead of the line); a drive hold during that pause
+    # makes the cause "drive bus lost", and the end of the hold gives the obstacle pause back
+    # (it still waits for clear + its hold time): each change is a `pause_cause` event.
+    from sim.worldfile import Box, Event, World
+
+    box = Box(id="b", center_m=(2.0, 0.0), size_m=(0.3, 0.6))
+    world = World(
+        name="box",
+        event=(Event(at=2.0, action="add", box=box), Event(at=7.0, action="remove", id="b")),
+    )
+    rig = Rig(robot, world, sonar_period_s=0.05)
+    drive = QuietDrive(rig.plant)
+    drive.state = rig.drive.state
+    rig.drive = rig.c.drive = drive
+    rig.run(0.2)
+    rig.start("speed 0.4\naccel 0.5\nline by 3 0\n")
+    assert rig.run(8.0, lambda: rig.c.mission.phase.value == "paused")
+    assert [p["cause"] for p in events(rig, "pause")] == ["obstacle"]
+    rig.run(0.5)  # at rest, waiting for the box to go
+    drive.quiet = True
+    rig.run(0.1)
+    drive.quiet = False
+    rig.run(0.2)
+    changes = [(e["was"], e["cause"]) for e in events(rig, "pause_cause")]
+    assert changes == [("obstacle", DRIVE_LOST), (DRIVE_LOST, "obstacle")], changes
+    assert rig.c.mission.paused and rig.c.system.mode_reason == "obstacle"
+    assert rig.run(15.0, rig.mission_over) and rig.c.mission.phase.value == "done"
+    (resume,) = events(rig, "resume")
+    assert resume["why"] == "clear" and resume["t"] >= 7.0 + 1.0 - 0.05  # box gone + hold

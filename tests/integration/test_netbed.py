@@ -141,7 +141,11 @@ def test_a_mission_across_three_machines_pauses_while_ipc2_is_unplugged(tmp_path
     events = [r["event"] for r in lines if "event" in r]
     start = first(events, "mission_start")
     down = first(events, "link_down", start["t"])
-    pause = first(events, "pause", start["t"], cause="cannot see")
+    # Paused for "cannot see": at once, or (a drive hold of a loaded machine first) by a
+    # change of the pause's cause.
+    pauses = [e for e in events if e["event"] in ("pause", "pause_cause") and e["t"] >= start["t"]]
+    pause = next((e for e in pauses if e.get("cause") == "cannot see"), None)
+    assert pause is not None, _events(lines)
     up = first(events, "link_up", down["t"])
     resume = first(events, "resume", up["t"])
     first(events, "mission_done", resume["t"])
