@@ -228,6 +228,7 @@ class TickStats:
     task_errors: int = 0
     late_max_s_total: float = 0.0
     realtime: str = "not asked"  # how the tick thread is scheduled (Scheduler.run)
+    gc: GcWatch | None = None  # a real-time run's collector counters (the process's own)
     lateness_s: np.ndarray = field(default_factory=lambda: np.zeros(4096))
     busy_s: np.ndarray = field(default_factory=lambda: np.zeros(4096))
     late_hist: list[int] = field(default_factory=lambda: [0] * (len(LATE_EDGES_US) + 1))
@@ -246,7 +247,7 @@ class TickStats:
         n = min(self.ticks, self.lateness_s.size)
         whole: dict[str, Any] = {
             "realtime": self.realtime,
-            **(GC_WATCH.summary() if GC_WATCH in gc.callbacks else {}),
+            **(self.gc.summary() if self.gc is not None else {}),
             "skipped_ticks": self.skipped_ticks,
             "late_max_s_total": self.late_max_s_total,
             "late_hist_edges_us": list(LATE_EDGES_US),
@@ -493,6 +494,7 @@ class Scheduler:
         self._run_thread = threading.get_ident()
         if realtime_priority is not None:
             freeze_heap()
+            self.stats.gc = GC_WATCH
             restore, self.stats.realtime = enter_realtime(realtime_priority)
         try:
             first = self._tick

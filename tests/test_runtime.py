@@ -249,8 +249,22 @@ def test_realtime_run_gives_the_policy_back():
     sched = Scheduler(VirtualClock(), 0.001)
     sched.add_periodic("t", 0.001, lambda t: None, priority=1)
     before = os.sched_getscheduler(0)
-    sched.run(max_ticks=3, realtime_priority=10)
+    try:
+        sched.run(max_ticks=3, realtime_priority=10)
+    finally:
+        _unwatch_gc()
     assert os.sched_getscheduler(0) == before
+
+
+def _unwatch_gc() -> None:
+    """Undo a real-time run's heap freeze in the test process (a host does it once, for good)."""
+    import gc
+
+    from omnilab.runtime import GC_WATCH
+
+    gc.unfreeze()
+    if GC_WATCH in gc.callbacks:
+        gc.callbacks.remove(GC_WATCH)
 
 
 def test_realtime_run_freezes_the_heap_and_counts_the_collections_after():
@@ -274,7 +288,11 @@ def test_realtime_run_freezes_the_heap_and_counts_the_collections_after():
         assert 0.0 < summary["gc_max_s"] < 1.0
         assert gc.get_freeze_count() == frozen  # collections leave the frozen part alone
     finally:
-        gc.unfreeze()  # give the test process its heap back
+        _unwatch_gc()  # give the test process its heap back, and its collector unwatched
+    # Only a real-time run reports the collector: a virtual run's report stays deterministic.
+    virtual = Scheduler(VirtualClock(), 0.001)
+    virtual.run(max_ticks=1)
+    assert "gc_collections" not in virtual.stats.summary()
 
 
 def test_sparse_task_due_now_runs_every_tick_and_idle_ones_never():
