@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
+import platform as _platform  # (bench.platform, a submodule, would shadow the name)
 import sys
 import time
 from collections.abc import Callable
@@ -35,8 +35,8 @@ def machine() -> dict[str, Any]:
     import os
 
     return {
-        "python": platform.python_version(),
-        "machine": platform.machine(),
+        "python": _platform.python_version(),
+        "machine": _platform.machine(),
         "cpus": os.cpu_count(),
         "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
