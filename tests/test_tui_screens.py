@@ -173,14 +173,26 @@ def test_starting_screen_snapshot(snap_compare: Any, robot: Robot) -> None:
     """Right after `omnilab up`: the console is on screen, the hosts panel says who is up and
     who is still starting, every other panel says it has no data yet."""
     app, _ = starting_app(robot)
-    assert snap_compare(app, terminal_size=SIZE)
+
+    async def polled(pilot: Any) -> None:
+        # The hosts panel shows the launcher's view from the first refresh tick on (REFRESH_S
+        # after mount); on a loaded machine the snapshot came before it. Wait for it.
+        await settle(pilot, lambda: bool(app.state.processes))
+
+    assert snap_compare(app, terminal_size=SIZE, run_before=polled)
 
 
 def test_failed_host_snapshot(snap_compare: Any, robot: Robot) -> None:
     """IPC-2 exited while starting: the process screen opens by itself; behind it (escape) the
     hosts panel shows it failed with the last line of its log, and the event log says so."""
     app, _ = starting_app(robot, ipc2_failed=True)
-    assert snap_compare(app, press=["escape"], terminal_size=SIZE)
+
+    async def opened(pilot: Any) -> None:
+        # The process screen opens on the first refresh tick that sees the exit: wait for it,
+        # so that escape closes it (on a loaded machine the key came first).
+        await settle(pilot, lambda: isinstance(app.screen, ProcessScreen))
+
+    assert snap_compare(app, press=["escape"], terminal_size=SIZE, run_before=opened)
 
 
 # -- keys -> requests ---------------------------------------------------------------------------

@@ -1,7 +1,7 @@
 """The three hosts on three "machines" (network namespaces joined by a bridge, tests/netbed.py),
 the drive bus on Zenoh, the observer on a fourth: a mission runs across them, and unplugging
 IPC-2's cable for 3 s pauses the motion ("cannot see") until it is back, unplugging IPC-1's
-stops the robot and holds IPC-1 without an e-stop (issue 14, items 1-2).
+or the world's stops the robot and holds IPC-1 without an e-stop (issue 14, items 1-2).
 
 Bounds (default robot): IPC-1 declares the line down `serial.down_timeout_s` after the last
 frame, and frames (scans, heartbeats) come every `serial.heartbeat_period_s` at the latest; the
@@ -183,6 +183,35 @@ def test_ipc1_unplugged_stops_the_robot_holds_and_resumes_without_a_lurch(tmp_pa
     final = next(r for r in reversed(lines) if "report_pose" in r)
     ready = next(r for r in lines if r.get("ready"))
     assert final["mode"] == "idle" and final["drive_losses"] > ready["drive_losses"], final
+    travelled_2_m(lines)
+
+
+@pytest.mark.timeout(150)
+def test_the_world_unplugged_from_both_hosts_stops_the_robot_and_both_hold(tmp_path: Path) -> None:
+    # The world (the robot's hardware) loses both hosts and the observer at once. Its amplifiers
+    # zero the duties watchdog_s after IPC-1's last command, so the robot stops by itself; IPC-1
+    # sees no drive state for drive_timeout_s and holds (its cause named, since when); IPC-2's
+    # pings go unanswered, so IPC-1 cannot see either. Once the cable is back the mission goes
+    # on from where the robot stopped and completes, no e-stop, no lurch above the plan's speed
+    # (20 %, as for IPC-1's cable). The robot coasts for at most watchdog_s at 0.3 m/s, then
+    # brakes through the shorted motors: a few cm, which the replan from the measured pose
+    # absorbs (the 2 m end within 2 cm).
+    robot = load_robot()
+    lines, cut, back = run_with_cut(tmp_path, "world")
+    events = [r["event"] for r in lines if "event" in r]
+    kinds = [e["event"] for e in events]
+    assert "mission_done" in kinds and "estop" not in kinds, _events(lines)
+    lost = first(events, "drive_lost", cut - 1.0)
+    assert lost["why"] == "no state", lost
+    # The hold starts drive_timeout_s after the last state (the cut, or a state in flight),
+    # with 0.5 s for a loaded machine; and no earlier than the cut.
+    assert cut - 0.1 <= lost["t"] <= cut + robot.amplifier.drive_timeout_s + 0.5, (lost, cut)
+    first(events, "drive_back", lost["t"])
+    pauses = [e for e in events if e["event"] in ("pause", "pause_cause") and e["t"] >= cut - 0.1]
+    assert pauses and pauses[0]["cause"] == "drive bus lost", _events(lines)
+    speeds = [(r["mono"], r["speed"]) for r in lines if "speed" in r]
+    after = [(v, t - back) for t, v in speeds if t > back]
+    assert after and max(after)[0] <= 0.3 * 1.2, (max(after), _events(lines))
     travelled_2_m(lines)
 
 
