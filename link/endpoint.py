@@ -139,6 +139,11 @@ class LinkStats:
     commands_applied: int = 0
     commands_duplicate: int = 0
     peer_counters: dict[str, int] = field(default_factory=dict)
+    # Frames the peer says it sent (its last heartbeat) that are neither here (distinct, good)
+    # nor counted lost (a gap in the sequence, which a rejected frame also leaves; across a down
+    # line, the peer's count itself): 0 while the bookkeeping holds, since the peer's boot or
+    # our first heartbeat of it. None: no heartbeat yet.
+    frames_unaccounted: int | None = None
     faults: dict[str, int] = field(default_factory=dict)
     profile: str = ""
     baud: int = 0
@@ -214,6 +219,9 @@ class SerialEndpoint:
         self._last_error_t: float | None = None
         self._last_hb_t: float | None = None
         self._peer_hb: tuple[int, float] | None = None  # (peer t_us, our receive time)
+        self._tx_baseline: int | None = None  # the peer's count before the frames we counted
+        self._peer_tx_last = 0  # its count in its last heartbeat
+        self._seq_reset = False  # the sequence was restarted (line down) since that heartbeat
         self._last_scan_id: int | None = None
         self._offset_known = False
         self._errors_seen = 0
@@ -443,9 +451,30 @@ class SerialEndpoint:
         self._last_scan_id = msg.scan_id
         self._deliver(msg)
 
+    def _account(self, hb: Heartbeat) -> None:
+        """sent = distinct good + lost, at the instant of a heartbeat: every frame the peer sent
+        before it has come (in order) or left a gap. A late frame was counted lost at its gap and
+        good when it came; a duplicate is good twice. The first heartbeat of a peer (or of a
+        peer that restarted: its count went back) sets the baseline."""
+        s = self._s
+        here = (s.frames_good - s.duplicates) + s.lost_frames - s.reordered
+        base = self._tx_baseline
+        if base is None or hb.tx_frames < self._peer_tx_last:
+            base = self._tx_baseline = hb.tx_frames - here
+        missing = hb.tx_frames - base - here
+        if self._seq_reset and missing > 0:
+            # Across a down line the sequence was restarted, so no gap showed the frames the
+            # peer sent meanwhile: its count does. They are lost.
+            s.lost_frames += missing
+            missing = 0
+        self._seq_reset = False
+        self._peer_tx_last = hb.tx_frames
+        s.frames_unaccounted = missing
+
     def _on_heartbeat(self, hb: Heartbeat, now: float) -> None:
         s = self._s
         s.heartbeats_rx += 1
+        self._account(hb)
         self._last_hb_t = now
         self._peer_hb = (hb.t_us, now)
         s.peer_counters = {
@@ -554,6 +583,7 @@ class SerialEndpoint:
             if state == "down":
                 # The peer may restart: accept its new sequence and scan numbering afresh.
                 self.seq_rx.reset()
+                self._seq_reset = True
                 self._last_scan_id = None
                 self._last_hb_t = None
             if self.on_state_change is not None:

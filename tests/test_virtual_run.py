@@ -267,3 +267,28 @@ def test_cli_virtual_run_exit_codes_and_summary(tmp_path: Path) -> None:
     bad.write_text("sonar off all\nspeed 0.3\nline by 2 0\n")
     args = ["run", str(bad), "--virtual", "--world", str(world), "--run-dir", str(out)]
     assert main(args) == RunFailed.exit_code
+
+
+@pytest.mark.parametrize(
+    "faults",
+    [
+        "ber=1e-4,drop=0.05,dup=0.01,reorder=0.01,garbage=0.001,delay=10ms,jitter=5ms",
+        "cut=1s@2s",  # the line goes down: the sequence restarts, the peer's count tells
+    ],
+)
+def test_every_frame_sent_is_received_or_counted_lost(robot: Robot, faults: str) -> None:
+    """Per direction, at each heartbeat: frames the peer says it sent = distinct good frames +
+    frames counted lost (a rejected frame leaves a gap too). The faults must have done
+    something (frames lost, duplicated, reordered), and the bookkeeping still balances."""
+    run = VirtualRun(robot, World(name="room"), seed=6, faults=faults)
+    run.boot()
+    run.start_mission("speed 0.3\naccel 0.5\nline by 1.2 0\n")
+    s = run.run(timeout_s=60.0)
+    assert s.completed, s.text()
+    for name, ep in (("ipc1", run.ipc1_link), ("ipc2", run.ipc2_link)):
+        st = ep.stats
+        assert st.heartbeats_rx > 10 and st.frames_unaccounted == 0, (name, st)
+        assert st.lost_frames > 0, (name, st)  # the faults did reach this direction
+    if "dup" in faults:  # duplicated and held-back chunks (byte runs, not whole frames)
+        injected = run.ipc2_link.stats.faults
+        assert injected["duplicated"] > 0 and injected["reordered"] > 0, injected
