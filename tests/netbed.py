@@ -174,8 +174,19 @@ def observe(overrides: Sequence[str], mission: str, timeout_s: float) -> int:
             last_speed_line[0] = now
             say({"mono": now, "speed": math.hypot(t.vx, t.vy)})
 
+    ipc2_link: list[dict[str, object]] = [{}]
+
+    def on_ipc2(sample: object) -> None:
+        try:
+            status = json.loads(sample.payload.to_bytes())  # type: ignore[attr-defined]
+        except ValueError:
+            return
+        if isinstance(status, dict) and isinstance(status.get("link"), dict):
+            ipc2_link[0] = status["link"]
+
     with open_session(robot.network, "console") as session:
         sub = session.declare_subscriber(keys.sim_truth, on_truth)
+        ipc2_sub = session.declare_subscriber(keys.ipc2_status, on_ipc2)
         client = Ipc1Client(session, keys, on_event=lambda e: say({"event": e}))
         deadline = time.monotonic() + timeout_s
         while not (sonar_fresh(client.report()) and truth):
@@ -201,8 +212,11 @@ def observe(overrides: Sequence[str], mission: str, timeout_s: float) -> int:
                 "mode": None if report is None else report.mode,
                 "drive_losses": None if report is None else report.executive.get("drive_losses"),
                 "truth": truth[0],
+                "ipc1_link": None if report is None else report.link.stats,  # IPC-2 -> IPC-1
+                "ipc2_link": ipc2_link[0],  # IPC-1 -> IPC-2, from IPC-2's status
             }
         )
+        ipc2_sub.undeclare()
         sub.undeclare()
         client.close()
     return 0

@@ -43,9 +43,15 @@ def _need_netns() -> None:
         pytest.skip(why)
 
 
-def run_with_cut(tmp_path: Path, host: str) -> tuple[list[dict[str, Any]], float, float]:
-    """The mission across the namespaces with `host`'s cable unplugged CUT_AFTER_S into it for
-    CUT_FOR_S; the observer's lines and the monotonic times of the cut and of the re-plug."""
+def run_with_cut(
+    tmp_path: Path,
+    host: str,
+    mission: str = MISSION,
+    cable: tuple[tuple[float, float], ...] = ((CUT_AFTER_S, CUT_FOR_S),),
+) -> tuple[list[dict[str, Any]], float, float]:
+    """The mission across the namespaces with `host`'s cable unplugged as `cable` says (each
+    (after the previous re-plug [s], for [s]); by default once, CUT_AFTER_S into the mission, for
+    CUT_FOR_S); the observer's lines and the monotonic times of the first cut and last re-plug."""
     _need_netns()
     bed = netbed.NetBed().up()
     group = ProcessGroup(tmp_path / "logs", die_with_parent=True)
@@ -60,7 +66,7 @@ def run_with_cut(tmp_path: Path, host: str) -> tuple[list[dict[str, Any]], float
         group.start("ipc1", bed.run_in("ipc1", [*cli, "ipc1", *args]))
         observe = [sys.executable, str(REPO / "tests" / "netbed.py"), "observe"]
         observer = subprocess.Popen(
-            bed.run_in("obs", [*observe, "--mission", MISSION, *args, "--timeout", "100"]),
+            bed.run_in("obs", [*observe, "--mission", mission, *args, "--timeout", "100"]),
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
@@ -82,14 +88,17 @@ def run_with_cut(tmp_path: Path, host: str) -> tuple[list[dict[str, Any]], float
         reader = threading.Thread(target=read, daemon=True)
         reader.start()
         assert started.wait(80.0), _logs(group, lines)
-        time.sleep(CUT_AFTER_S)
-        cut = time.monotonic()
-        bed.link(host, up=False)
-        time.sleep(CUT_FOR_S)
-        bed.link(host, up=True)
-        back = time.monotonic()
+        cut = back = math.nan
+        for after_s, for_s in cable:
+            time.sleep(after_s)
+            cut = time.monotonic() if math.isnan(cut) else cut
+            bed.link(host, up=False)
+            time.sleep(for_s)
+            bed.link(host, up=True)
+            back = time.monotonic()
         observer.wait(timeout=90)
         reader.join(timeout=5)
+        alive = {name: child.alive() for name, child in group.children.items()}
     finally:
         if observer is not None and observer.poll() is None:
             observer.kill()
@@ -101,6 +110,7 @@ def run_with_cut(tmp_path: Path, host: str) -> tuple[list[dict[str, Any]], float
     # logs are in logs/).
     record = tmp_path / "observer.jsonl"
     record.write_text("".join(json.dumps(r) + "\n" for r in [{"cut": cut, "back": back}, *lines]))
+    lines.append({"hosts_alive_at_the_end": alive})
     return lines, cut, back
 
 
@@ -213,6 +223,37 @@ def test_the_world_unplugged_from_both_hosts_stops_the_robot_and_both_hold(tmp_p
     after = [(v, t - back) for t, v in speeds if t > back]
     assert after and max(after)[0] <= 0.3 * 1.2, (max(after), _events(lines))
     travelled_2_m(lines)
+
+
+FLAPS = 15  # down 200 ms every 2 s for 30 s
+
+
+@pytest.mark.timeout(200)
+def test_a_flapping_cable_crashes_nothing_and_every_frame_is_accounted_for(
+    tmp_path: Path,
+) -> None:
+    # IPC-2's cable down 200 ms every 2 s for 30 s while the robot drives back and forth.
+    # 200 ms is under serial.down_timeout_s (0.3 s) and under the Zenoh lease (1 s): the line
+    # may go degraded, the TCP connection holds and delivers late. No host crashes, nothing is
+    # e-stopped, the mission completes; no corrupted reading is accepted (TCP corrupts nothing:
+    # no CRC, framing or payload error, no invalid scan); per direction, the frames the sender
+    # says it sent (its last heartbeat) are all received or counted lost (frames_unaccounted).
+    legs = "speed 0.2\naccel 0.5\n" + "line by 1 0\nline by -1 0\n" * 3
+    flaps = ((1.8, 0.2),) * FLAPS
+    lines, _cut, _back = run_with_cut(tmp_path, "ipc2", mission=legs, cable=flaps)
+    alive = next(r for r in lines if "hosts_alive_at_the_end" in r)
+    assert all(alive["hosts_alive_at_the_end"].values()), alive
+    events = [r["event"] for r in lines if "event" in r]
+    kinds = [e["event"] for e in events]
+    assert "mission_done" in kinds and "estop" not in kinds, _events(lines)
+    final = next(r for r in reversed(lines) if "report_pose" in r)
+    for end in ("ipc1_link", "ipc2_link"):
+        stats = final[end]
+        assert stats, (end, final)
+        bad = {k: stats[k] for k in ("crc_errors", "framing_errors", "payload_errors", "invalid")}
+        assert not any(bad.values()), (end, bad)
+        assert stats["frames_unaccounted"] == 0, (end, stats)
+        assert stats["heartbeats_rx"] > FLAPS * 10, (end, stats)  # it ran all along
 
 
 def _logs(group: ProcessGroup, lines: list[dict[str, Any]]) -> str:
