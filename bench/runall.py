@@ -38,16 +38,19 @@ ALL = (
     "viewers",
     "console",
 )
+# Run only when named (`omnilab bench soak --minutes 30`): they take as long as they are told.
+ON_REQUEST = ("soak",)
 
 
-def run_one(name: str, quick: bool) -> dict[str, Any]:
-    """One benchmark's result (or {"error": ...}), with its wall time."""
+def run_one(name: str, quick: bool, **options: Any) -> dict[str, Any]:
+    """One benchmark's result (or {"error": ...}), with its wall time; `options` go to its
+    `run` (the soak's `minutes`)."""
     t0 = time.monotonic()
     try:
         module = importlib.import_module(f"bench.{name}")
         run = getattr(module, "run", None)
         if callable(run):
-            result: dict[str, Any] = run(quick)
+            result: dict[str, Any] = run(quick, **options)
         else:
             result = _subprocess(name, quick)
     except Exception as exc:  # a broken benchmark must not hide the others' figures
@@ -159,14 +162,33 @@ def add_arguments(parser: Any) -> None:
     parser.add_argument(
         "--only", metavar="NAME", action="append", choices=ALL, help="run only these (repeat)"
     )
+    parser.add_argument(
+        "names",
+        nargs="*",
+        metavar="NAME",
+        help=f"run only these: {', '.join(ALL + ON_REQUEST)} ({', '.join(ON_REQUEST)}: only so)",
+    )
+    parser.add_argument(
+        "--minutes", type=float, default=None, help="how long the soak runs (default 30, quick 2)"
+    )
 
 
 def run_all(args: Any) -> int:
-    names = args.only or list(ALL)
+    names = [*(getattr(args, "names", None) or []), *(args.only or [])] or list(ALL)
+    unknown = [n for n in names if n not in ALL + ON_REQUEST]
+    if unknown:
+        print(
+            f"unknown benchmark {unknown[0]!r}; known: {', '.join(ALL + ON_REQUEST)}",
+            file=sys.stderr,
+        )
+        return 2
     results: dict[str, dict[str, Any]] = {}
     for name in names:
         print(f"bench {name}{' (quick)' if args.quick else ''} ...", file=sys.stderr, flush=True)
-        results[name] = run_one(name, args.quick)
+        options = (
+            {"minutes": args.minutes} if name == "soak" and getattr(args, "minutes", None) else {}
+        )
+        results[name] = run_one(name, args.quick, **options)
     print_table(results)
     doc = {"machine": machine(), "quick": bool(args.quick), "results": results}
     if args.json:
