@@ -22,16 +22,14 @@ import zenoh
 from foxglove.websocket import ChannelView, Client, ServerListener
 
 from foxglove_live.view import Demand, LiveView, topics
-from link.bus import BusError, decode_truth
 from link.keys import Keys
+from link.live import SOURCES, decode_record, source_key
 from link.session import DemandedSubscriptions, open_session
-from omnilab.recording import truth_record
 from omnilab.robot import Robot
 from omnilab.runtime import wait_for_stop
 
 DEFAULT_PORT = 8765  # Foxglove's own default for a WebSocket connection
 WORLD_REFRESH_S = 2.0
-LIVE_SOURCES = ("odometry", "plan", "wheels", "sonar")  # IPC-1's ipc1/live/<channel>
 
 
 class _Listener(ServerListener):
@@ -87,34 +85,15 @@ class FoxgloveLive:
             channel.log(dict(message), log_time=log_time_ns)
 
     def _handlers(self) -> dict[str, tuple[str, Callable[[zenoh.Sample], None]]]:
-        k = self.keys
-        handlers: dict[str, tuple[str, Callable[[zenoh.Sample], None]]] = {
-            "report": (k.ipc1_status, self._json_source("report")),
-            "events": (k.ipc1_events, self._json_source("events")),
-            "truth": (k.sim_truth, self._on_truth),
-        }
-        for source in LIVE_SOURCES:
-            handlers[source] = (k.ipc1_live(source), self._json_source(source))
-        return handlers
+        return {name: (source_key(self.keys, name), self._source(name)) for name in SOURCES}
 
-    def _json_source(self, source: str) -> Callable[[zenoh.Sample], None]:
+    def _source(self, name: str) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:
-            try:
-                record = json.loads(sample.payload.to_bytes())
-            except ValueError:
-                return  # a bad sample is dropped; the next one comes
-            if isinstance(record, dict):
-                self.view.record(source, float(record.get("t", time.monotonic())), record)
+            record = decode_record(name, sample.payload.to_bytes())
+            if record is not None:
+                self.view.record(name, float(record.get("t", time.monotonic())), record)
 
         return on_sample
-
-    def _on_truth(self, sample: zenoh.Sample) -> None:
-        try:
-            truth = decode_truth(sample.payload.to_bytes())
-        except BusError:
-            return
-        t = time.monotonic()  # IPC-1's clock, as in a recording (docs/RECORDING.md)
-        self.view.record("truth", t, truth_record(t, vars(truth)))
 
     def _world_loop(self) -> None:
         while not self._stop.wait(0.2):

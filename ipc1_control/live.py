@@ -14,9 +14,8 @@ from typing import Any
 import zenoh
 
 from link.keys import Keys
+from link.live import LIVE_CHANNELS
 from omnilab.recording import dumps
-
-LIVE_CHANNELS = ("odometry", "plan", "wheels", "sonar")
 
 
 class LiveSink:

@@ -29,11 +29,10 @@ from typing import IO, Any
 import zenoh
 import zenoh.ext
 
-from link.bus import BusError, decode_truth
 from link.client import Ipc1Client
 from link.keys import Keys
+from link.live import decode_record, source_key
 from link.session import DemandedSubscriptions, open_session
-from omnilab.recording import truth_record
 from omnilab.robot import Robot
 from omnilab.runtime import wait_for_stop
 from ros2_bridge.face import RosFace, RosTopic
@@ -183,13 +182,26 @@ class Ros2Bridge:
         return {source for source, topics in feeds.items() if matched & set(topics)}
 
     def _handlers(self) -> dict[str, tuple[str, Callable[[zenoh.Sample], None]]]:
-        k = self.keys
+        f = self.face
+        convert = {"odometry": f.odometry, "wheels": f.wheels, "sonar": f.scan, "truth": f.truth}
         return {
-            "odometry": (k.ipc1_live("odometry"), self._json(self.face.odometry)),
-            "wheels": (k.ipc1_live("wheels"), self._json(self.face.wheels)),
-            "sonar": (k.ipc1_live("sonar"), self._json(self.face.scan)),
-            "truth": (k.sim_truth, self._on_truth),
+            name: (source_key(self.keys, name), self._source(name, fn))
+            for name, fn in convert.items()
         }
+
+    def _source(
+        self, name: str, convert: Callable[[Mapping[str, Any]], list[tuple[RosTopic, bytes]]]
+    ) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            record = decode_record(name, sample.payload.to_bytes())
+            if record is None:
+                return
+            try:
+                self._publish(convert(record))
+            except (ValueError, KeyError, TypeError):
+                return  # a record without what the message needs is dropped; the next comes
+
+        return on_sample
 
     def _update_sources(self) -> None:
         self.sources.want(self._wanted())
@@ -201,25 +213,6 @@ class Ros2Bridge:
             if pub.matched:
                 pub.put(payload)
                 self.counts["published"] += 1
-
-    def _json(
-        self, convert: Callable[[Mapping[str, Any]], list[tuple[RosTopic, bytes]]]
-    ) -> Callable[[zenoh.Sample], None]:
-        def on_sample(sample: zenoh.Sample) -> None:
-            try:
-                record = json.loads(sample.payload.to_bytes())
-                self._publish(convert(record))
-            except (ValueError, KeyError, TypeError):
-                return  # a bad record is dropped; the next one comes
-
-        return on_sample
-
-    def _on_truth(self, sample: zenoh.Sample) -> None:
-        try:
-            truth = decode_truth(sample.payload.to_bytes())
-        except BusError:
-            return
-        self._publish(self.face.truth(truth_record(time.monotonic(), vars(truth))))
 
     # -- ROS -> platform ------------------------------------------------------------------------
     def _on_cmd_vel(self, sample: zenoh.Sample) -> None:
