@@ -298,6 +298,17 @@ def test_without_omnilab_up_only_the_tokens_are_known() -> None:
     assert [line.split()[0] for line in lines] == ["world", "IPC-2", "IPC-1"]
 
 
+def test_the_viewers_servers_line_up_with_the_hosts() -> None:
+    # `omnilab up --foxglove --ros2`: five children; each line's state starts in one column.
+    s = ConsoleState()
+    for name in ("world", "ipc2", "ipc1", "foxglove", "ros2"):
+        s.processes[name] = ProcessInfo(name, running=True, pid=1, started_s=0.0)
+        s.on_alive(name, True)
+    lines = panels.hosts_panel(s, 5.0).plain.splitlines()
+    assert [line.split()[0] for line in lines] == ["world", "IPC-2", "IPC-1", "foxglove", "ros2"]
+    assert len({line.index(" up ") for line in lines}) == 1, lines
+
+
 def test_a_report_that_does_not_read_is_counted_logged_once_and_dropped() -> None:
     s = ConsoleState()
     s.on_ipc1_status({"mode": "jog", "pose": {"x": 1.0, "y": 2.0, "heading": 0.0}}, 0.0)

@@ -197,12 +197,13 @@ def hosts_panel(state: ConsoleState, now_s: float, width: int = 90) -> Text:
     of one that exited; from `omnilab up`'s children, or only liveliness under `omnilab tui`."""
     t = Text()
     names = list(state.processes) or list(HOST_NAMES)
+    column = max(6, *(len(HOST_LABEL.get(n, n)) + 1 for n in names))  # foxglove, ros2 too
     for i, name in enumerate(names):
         proc = state.processes.get(name)
         kind, detail = host_state(proc, state.alive.get(name), now_s, state.supervised)
-        t.append(f"{HOST_LABEL.get(name, name):6}", style="bold")
+        t.append(f"{HOST_LABEL.get(name, name):{column}}", style="bold")
         t.append(f" {kind:8} ", style=HOST_STYLE.get(kind, "bold"))
-        room = max(0, width - 17)
+        room = max(0, width - 11 - column)
         if len(detail) > room:
             detail = detail[: max(0, room - 1)] + "…"
         t.append(f" {detail}", style="red" if kind in ("failed", "down", "late", "lost") else "")
