@@ -9,7 +9,7 @@ next firing or window close, the next tick of bytes to pace, the heartbeat, the 
 received chunk (the receive interrupt rings it), and the link's housekeeping.
 
 Pings never block the tick: a group is fired with `session.get(..., handler=callback)`; the
-callback (a Zenoh thread) only stores the reply's bytes for the ping being listened to. The
+callback (direct, on a Zenoh thread) only stores the reply's bytes for the ping being listened to. The
 sonar task decodes them when the window closes; a reply that comes later is thrown away.
 
 Exit codes: 0 after SIGINT/SIGTERM or --duration; 3 when the world's liveliness token is not
@@ -84,7 +84,10 @@ class ZenohPinger:
         try:
             self.session.get(
                 self.key,
-                on_reply,
+                # Run on Zenoh's thread (it only stores bytes): a plain function would be
+                # `indirect`, each get starting a Python thread of its own, which the tick
+                # thread then waited for at every ping (Thread.start; py-spy, 34 a second).
+                zenoh.handlers.Callback(on_reply, indirect=False),
                 payload=encode_ping_request(sensors),
                 timeout=self.timeout_s,
                 consolidation=zenoh.ConsolidationMode.NONE,
