@@ -9,8 +9,8 @@ next firing or window close, the next tick of bytes to pace, the heartbeat, the 
 received chunk (the receive interrupt rings it), and the link's housekeeping.
 
 Pings never block the tick: a group is fired with `session.get(..., handler=callback)`; the
-callback (direct, on a Zenoh thread) only stores the reply's bytes for the ping being listened to. The
-sonar task decodes them when the window closes; a reply that comes later is thrown away.
+callback (direct, on a Zenoh thread) only stores the reply's bytes for the ping being listened
+to. The sonar task decodes them when the window closes; a reply that comes later is thrown away.
 
 Exit codes: 0 after SIGINT/SIGTERM or --duration; 3 when the world's liveliness token is not
 seen within --world-timeout (the world is not running, or on another endpoint); 2 for a bad
