@@ -278,6 +278,20 @@ class Stack:
         assert found is not None
         return found
 
+    def wait_pause(self, cause: str, timeout_s: float, *, after_t: float) -> dict[str, Any]:
+        """The mission paused for `cause`: a `pause` with it, or (a drive hold of a loaded
+        machine paused it first) a `pause_cause` that changed the pause to it."""
+
+        def found() -> dict[str, Any] | None:
+            return self.find("pause", after_t=after_t, cause=cause) or self.find(
+                "pause_cause", after_t=after_t, cause=cause
+            )
+
+        self.require(lambda: found() is not None, timeout_s, f"a pause for {cause!r}")
+        event = found()
+        assert event is not None
+        return event
+
     def require(self, predicate: Callable[[], object], timeout_s: float, what: str) -> None:
         """Poll until true; on timeout fail naming `what`, with the last report and the logs."""
         if wait_for(predicate, timeout_s):

@@ -120,8 +120,7 @@ def test_a_cut_line_pauses_the_motion_which_resumes_by_itself_when_it_returns(
     stack.faults("cut=2s")
     down = stack.wait_event("link_down", 5.0, after_t=t_cut)
     assert down["t"] - t_cut <= DOWN_WITHIN_S, f"link down {down['t'] - t_cut:.3f} s after the cut"
-    pause = stack.wait_event("pause", 5.0, after_t=t_cut)
-    assert pause["cause"] == "cannot see", pause
+    stack.wait_pause("cannot see", 5.0, after_t=t_cut)
     # The line returns 2 s after the cut; the motion resumes without any command from us.
     up = stack.wait_event("link_up", 10.0, after_t=t_cut)
     assert up["t"] - t_cut >= 2.0 - 0.1, f"link up {up['t'] - t_cut:.3f} s after a 2 s cut"
@@ -166,8 +165,7 @@ def test_a_hung_ipc2_is_detected_within_the_lease_and_recovers_on_sigcont(stack:
     try:
         down = stack.wait_event("link_down", 5.0, after_t=t_stop)
         assert down["t"] - t_stop <= lease_s, f"hang seen {down['t'] - t_stop:.3f} s after"
-        pause = stack.wait_event("pause", 5.0, after_t=t_stop)
-        assert pause["cause"] == "cannot see", pause
+        stack.wait_pause("cannot see", 5.0, after_t=t_stop)
         # Hung for longer than the lease, so Zenoh drops the session too before it comes back.
         stack.require(lambda: time.monotonic() - t_stop > 2 * lease_s, 5.0, "hung 2 leases")
     finally:

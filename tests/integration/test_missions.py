@@ -163,8 +163,7 @@ def test_an_obstacle_from_a_world_event_pauses_the_mission_which_replans_and_com
     t0 = time.monotonic()
     # 3.5 m along +x from (-2, 0): through where the box stands while it is there.
     assert stack.client.start_text("pose -2 0 0\nspeed 0.3\nline by 3.5 0\n")["ok"]
-    pause = stack.wait_event("pause", LEAVE_S - APPEAR_S + LEAD_S + 5.0, after_t=t0)
-    assert pause["cause"] == "obstacle", pause
+    pause = stack.wait_pause("obstacle", LEAVE_S - APPEAR_S + LEAD_S + 5.0, after_t=t0)
     # The pause came while the box was there (world time between the two events).
     stopped = stack.settle()
     assert APPEAR_S <= stopped.t < LEAVE_S, f"paused at world time {stopped.t:.2f}"
