@@ -270,12 +270,15 @@ def test_cmd_vel_drives_the_robot_within_its_limits_and_the_deadman_stops_it(
             "the robot at rest after /cmd_vel fell silent",
         )
         assert time.monotonic() - silent >= lim.jog_deadman_s - 0.2  # not before the deadman
-        # Beyond the limits: clamped to max_speed_m_s and counted, never refused.
+        # Beyond the limits: clamped to max_speed_m_s and counted, never refused. Unclamped, the
+        # ramp (1 m/s^2) would be at 1.5 m/s after these 1.5 s; clamped it holds 0.8 m/s, within
+        # the servo's tracking ripple at the ramp's end (20 %, as in the netbed's lurch bound;
+        # 7 % seen on a loaded machine).
         for _ in range(15):
             pub.send(Twist(linear_x_m_s=-5.0))
             time.sleep(0.1)
         fast = max(math.hypot(t.vx, t.vy) for _, t in stack.truth.since(time.monotonic() - 1.0))
-        assert fast <= lim.max_speed_m_s * 1.05
+        assert fast <= lim.max_speed_m_s * 1.2, fast
         assert stack.status()["jog"]["velocity_clamps"] >= 10
     finally:
         pub.close()
