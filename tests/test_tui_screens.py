@@ -20,7 +20,7 @@ import pytest
 from omnilab.robot import Robot
 from omnilab_app.commands.up import start_failures
 from tui import panels
-from tui.app import JOG_RESEND_S, OBSTACLE_AHEAD_M, OmnilabConsole
+from tui.app import JOG_RESEND_S, OBSTACLE_AHEAD_M, OmnilabConsole, Panel
 from tui.bridge import NullBackend
 from tui.demo import DEMO_NOW_S, DEMO_WALL_S, demo_state
 from tui.screens import FaultScreen, HelpScreen, ProcessScreen, TaskPicker
@@ -176,8 +176,10 @@ def test_starting_screen_snapshot(snap_compare: Any, robot: Robot) -> None:
 
     async def polled(pilot: Any) -> None:
         # The hosts panel shows the launcher's view from the first refresh tick on (REFRESH_S
-        # after mount); on a loaded machine the snapshot came before it. Wait for it.
+        # after mount); on a loaded machine the snapshot came before it. Wait for it, then
+        # bring every panel up to it (the slower ones redraw every few ticks).
         await settle(pilot, lambda: bool(app.state.processes))
+        await redraw_panels(pilot, app)
 
     assert snap_compare(app, terminal_size=SIZE, run_before=polled)
 
@@ -189,13 +191,22 @@ def test_failed_host_snapshot(snap_compare: Any, robot: Robot) -> None:
 
     async def opened(pilot: Any) -> None:
         # The process screen opens on the first refresh tick that sees the exit: wait for it,
-        # so that escape closes it (on a loaded machine the key came first).
+        # so that escape closes it (on a loaded machine the key came first), and bring every
+        # panel behind it up to that state (CI once caught the "Alive" line a tick behind).
         await settle(pilot, lambda: isinstance(app.screen, ProcessScreen))
+        await redraw_panels(pilot, app)
 
     assert snap_compare(app, press=["escape"], terminal_size=SIZE, run_before=opened)
 
 
 # -- keys -> requests ---------------------------------------------------------------------------
+
+
+async def redraw_panels(pilot: Any, app: OmnilabConsole) -> None:
+    """Every panel of the main screen redrawn from the state now, then a frame."""
+    for panel in app.screen_stack[0].query(Panel):
+        panel.refresh_content()
+    await pilot.pause()
 
 
 async def settle(pilot: Any, until: Any, timeout_s: float = 3.0) -> None:
