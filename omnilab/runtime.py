@@ -526,7 +526,11 @@ class Scheduler:
         thread) is awake already, or wakes at its next due tick (at most a second).
         """
         self._stop_asked = True
-        if self._waker is not None and threading.get_ident() != self._run_thread:
+        # Before `run` (a signal during start-up, on the main thread) there is no sleep to end,
+        # and a second signal inside the first one's `Event.set` would wait for its lock forever
+        # (a SIGTERM'd IPC-2 hung so while importing scipy).
+        running = self._run_thread is not None
+        if self._waker is not None and running and threading.get_ident() != self._run_thread:
             self._waker.set()
 
     @property
