@@ -90,7 +90,6 @@ class RosFace:
         self.wheel_names = [w.name for w in robot.wheels.wheel]
         self.sonar_frames = [f"sonar_{i}" for i in range(n)]
         self._last_odom: tuple[float, Pose2D] | None = None
-        self._last_truth_t: float | None = None
 
     def stamp_s(self, t_s: float) -> float:
         """A record's time (CLOCK_MONOTONIC) on the system clock, as ROS stamps are."""

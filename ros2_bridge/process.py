@@ -275,4 +275,6 @@ def run_ros2(robot: Robot, *, duration_s: float | None = None, out: IO[str] | No
         wait_for_stop(duration_s)
     finally:
         bridge.close()
+        # what it did, for its log: samples published, /cmd_vel taken, bad, refused by IPC-1
+        print(f"[ros2] stopped: {json.dumps(bridge.counts)}", file=out or sys.stdout, flush=True)
     return 0
