@@ -2,9 +2,11 @@
 
 Peer mode, multicast scouting off, each process listening on its own loopback endpoint from the
 robot description and connecting to the others, so any two processes talk without the third and a
-restarted process rejoins by itself. A short lease makes a hung peer visible in about a second.
-TLS and user/password authentication come from an optional JSON5 file named in the robot
-description (`network.zenoh_config`), merged on top.
+restarted process rejoins by itself. With `network.router` set, each connects to the router alone
+and learns the others' endpoints from it (Zenoh's gossip), then connects to them directly: the
+router serves discovery, the data stays peer to peer. A short lease makes a hung peer visible in
+about a second. TLS and user/password authentication come from an optional JSON5 file named in
+the robot description (`network.zenoh_config`), merged on top.
 """
 
 from __future__ import annotations
@@ -40,17 +42,14 @@ def zenoh_config(
     endpoints = network.endpoints
     listen = [endpoints[process]] if endpoints.get(process) else []
     peers = [p for p in (connect_to or PROCESSES) if p != process and endpoints.get(p)]
-    connect = [endpoints[p] for p in peers]
-    lease_ms = int(network.lease_s * 1000)
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps("peer"))
-    conf.insert_json5("listen/endpoints", json.dumps(listen))
-    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    connect = [network.router] if network.router else [endpoints[p] for p in peers]
+    conf = _common_config(network, "peer", listen, connect)
     # Peers that are not up yet are retried instead of failing the open. A process without a
     # listener (the console, by default) can only be reached by its own connects, so it keeps
     # retrying them in the background (-1); with 0 ("no retry") it would never see a peer that
-    # starts after it or restarts. Listening processes are reached by whoever starts later.
-    peer_timeout_ms = 0 if listen else -1
+    # starts after it or restarts. Listening processes are reached by whoever starts later,
+    # except by the router, which connects to nobody: its peers keep trying it.
+    peer_timeout_ms = 0 if listen and not network.router else -1
     conf.insert_json5("connect/exit_on_failure", json.dumps({"peer": False, "client": False}))
     conf.insert_json5("connect/timeout_ms", json.dumps({"peer": peer_timeout_ms, "client": 0}))
     conf.insert_json5(
@@ -63,14 +62,39 @@ def zenoh_config(
             }
         ),
     )
+    if network.zenoh_config:
+        _merge_file(conf, Path(network.zenoh_config))
+    return conf
+
+
+def router_config(network: Network) -> zenoh.Config:
+    """A router-mode session on `network.router` (`omnilab router`): it tells each peer that
+    connects where the others listen; the same lease and TLS/auth file as every host."""
+    if not network.router:
+        raise ConfigError(
+            "no router in the robot description: set one, e.g. "
+            "--set 'network.router=\"tcp/10.0.0.1:7449\"'",
+            source="network.router",
+        )
+    conf = _common_config(network, "router", [network.router], [])
+    if network.zenoh_config:
+        _merge_file(conf, Path(network.zenoh_config))
+    return conf
+
+
+def _common_config(
+    network: Network, mode: str, listen: list[str], connect: list[str]
+) -> zenoh.Config:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
     conf.insert_json5("scouting/multicast/enabled", "false")
     # Zenoh's own shared-memory transport is unused (the drive bus has its own segment) and
     # starts two watchdog threads at SCHED_FIFO beside the host's tick thread: off.
     conf.insert_json5("transport/shared_memory/enabled", "false")
-    conf.insert_json5("transport/link/tx/lease", json.dumps(lease_ms))
+    conf.insert_json5("transport/link/tx/lease", json.dumps(int(network.lease_s * 1000)))
     conf.insert_json5("transport/link/tx/keep_alive", json.dumps(4))
-    if network.zenoh_config:
-        _merge_file(conf, Path(network.zenoh_config))
     return conf
 
 

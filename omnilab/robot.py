@@ -344,6 +344,10 @@ class Network:
     foxglove: str = spec("tcp/127.0.0.1:7453")  # `omnilab foxglove`'s session (docs/ECOSYSTEM.md)
     ros2: str = spec("tcp/127.0.0.1:7454")  # `omnilab ros2`'s session on the platform's side
     console: str = spec("")  # the console only connects by default
+    # A Zenoh router for discovery (docs/LABNET.md, "two layouts"): when set, every process
+    # connects to it alone and learns the others' endpoints from it (gossip), then talks to them
+    # directly, so the drive bus and the serial line stay peer to peer. `omnilab router` runs one.
+    router: str = spec("")
     lease_s: float = spec(1.0, min=0.1, max=60.0, unit="s")
     zenoh_config: str = spec("")  # optional JSON5 file merged in (TLS, user/password auth)
     # The drive bus between IPC-1 and the world: "shm", a shared-memory segment (world and IPC-1 on
@@ -363,7 +367,7 @@ class Network:
         }
 
     def check(self) -> None:
-        for name in self.endpoints:
+        for name in (*self.endpoints, "router"):
             value = getattr(self, name)
             if value and "/" not in value:
                 raise FieldProblem(

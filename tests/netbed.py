@@ -1,10 +1,11 @@
 """Three machines and an observer on one Linux box (issue 14, item 1): network namespaces.
 
-Each of world, IPC-1, IPC-2 and the observer gets its own network namespace with one interface,
-`eth0`, on 198.18.0.0/24 (the range set aside for test networks: it exists only inside the
-namespaces), joined through a bridge that lives in a fifth namespace, the switch, so nothing
-is added to the machine's own network. Every name starts with a prefix made of this process's
-pid; `sweep()` removes what an earlier, killed run left behind.
+Each of world, IPC-1, IPC-2, the observer and a Zenoh router (used by the router layout only)
+gets its own network namespace with one interface, `eth0`, on 198.18.0.0/24 (the range set
+aside for test networks: it exists only inside the namespaces), joined through a bridge that
+lives in one more namespace, the switch, so nothing is added to the machine's own network.
+Every name starts with a prefix made of this process's pid; `sweep()` removes what an earlier,
+killed run left behind.
 
 By hand, as root:
 
@@ -22,13 +23,20 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-HOSTS = ("world", "ipc1", "ipc2", "obs")  # in address order: 198.18.0.1 .. .4
+HOSTS = ("world", "ipc1", "ipc2", "obs", "router")  # in address order: 198.18.0.1 .. .5
 PREFIX = "omnb"  # every name this helper makes starts with it: omnb<pid>-<host>
 SUBNET = "198.18.0"
 
 
 class NetBedUnavailable(RuntimeError):
     """This machine cannot make network namespaces (no root, no `ip`, no veth or bridge)."""
+
+
+def _sysctl(ns: str, setting: str) -> None:
+    argv = ["ip", "netns", "exec", ns, "sysctl", "-qw", setting]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=10)
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(argv)}: {done.stderr.strip() or done.returncode}")
 
 
 def _ip(*args: str, ns: str | None = None, check: bool = True) -> subprocess.CompletedProcess[str]:
@@ -102,6 +110,10 @@ class NetBed:
                 _ip("link", "set", b, "name", "eth0", ns=ns)
                 _ip("addr", "add", f"{self.address(host)}/24", "dev", "eth0", ns=ns)
                 _ip("link", "set", "eth0", "up", ns=ns)
+                # Strict reverse-path filtering: a packet from a peer whose route is a
+                # blackhole (`drop`) is dropped on arrival too, not only on the way out.
+                for conf in ("all", "eth0"):
+                    _sysctl(ns, f"net.ipv4.conf.{conf}.rp_filter=1")
         except Exception:
             self.down()
             raise
@@ -122,14 +134,31 @@ class NetBed:
         """Plug or unplug a host's cable (its eth0)."""
         _ip("link", "set", "eth0", "up" if up else "down", ns=self.ns(host))
 
+    def drop(self, host: str, peers: Sequence[str], dropped: bool) -> None:
+        """Drop every packet between `host` and each of `peers`, both ways, or stop dropping;
+        the cables stay plugged and the other peers reachable. A blackhole route in `host`'s
+        namespace discards what it sends to a peer, and strict reverse-path filtering what
+        arrives from one (no iptables or netem needed: neither is on every machine)."""
+        for peer in peers:
+            _ip(
+                "route",
+                "add" if dropped else "del",
+                "blackhole",
+                f"{self.address(peer)}/32",
+                ns=self.ns(host),
+            )
+
     def run_in(self, host: str, argv: Sequence[str]) -> list[str]:
         """`argv` to run inside the host's namespace (for a launcher)."""
         return ["ip", "netns", "exec", self.ns(host), *argv]
 
-    def network_overrides(self, robot_id: str) -> list[str]:
+    def network_overrides(self, robot_id: str, router: bool = False) -> list[str]:
         """`--set` values that put each host on its own address, the drive bus on Zenoh (the
-        hosts are different machines: no shared memory between them)."""
+        hosts are different machines: no shared memory between them); with `router`, the hosts
+        find each other through a Zenoh router in the router's namespace."""
+        where = f'"tcp/{self.address("router")}:7447"' if router else '""'
         return [
+            f"network.router={where}",
             f'network.world="tcp/{self.address("world")}:7447"',
             f'network.ipc1="tcp/{self.address("ipc1")}:7448"',
             f'network.ipc2="tcp/{self.address("ipc2")}:7449"',

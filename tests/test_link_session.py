@@ -28,6 +28,47 @@ def test_peer_mode_loopback_endpoints_no_multicast(net_overrides: list[str]) -> 
     assert json.loads(conf.get_json("transport/link/tx/lease")) == 1000  # a hung peer: ~1 s
 
 
+def test_hosts_meet_at_the_router_then_talk_directly(net_overrides: list[str]) -> None:
+    # The router layout (docs/LABNET.md): each host is told only the router's address, learns
+    # the other's from it and connects to it directly; so with the router closed the data
+    # still flows, and each host has the other among its peers (a router is not a peer).
+    import zenoh
+
+    from link.session import router_config
+
+    robot = load_robot(None, [*net_overrides, f'network.router="tcp/127.0.0.1:{free_port()}"'])
+    conf = zenoh_config(robot.network, "ipc1")
+    assert json.loads(conf.get_json("connect/endpoints")) == [robot.network.router]
+    assert json.loads(conf.get_json("listen/endpoints")) == [robot.network.ipc1]
+    got: list[bytes] = []
+    router = zenoh.open(router_config(robot.network))
+    with open_session(robot.network, "ipc1") as a, open_session(robot.network, "ipc2") as b:
+        sub = a.declare_subscriber(
+            "omnilab/router-test", lambda s: got.append(s.payload.to_bytes())
+        )
+        assert wait_for(lambda: str(b.info.zid()) in map(str, a.info.peers_zid()), 5.0)
+        router.close()
+        assert not list(a.info.routers_zid()) or wait_for(
+            lambda: not list(a.info.routers_zid()), 5.0
+        )
+
+        def delivered() -> bool:
+            b.put("omnilab/router-test", b"direct")
+            return bool(got)
+
+        assert wait_for(delivered, 3.0, interval_s=0.1)
+        sub.undeclare()
+
+
+def test_a_router_needs_its_address() -> None:
+    from link.session import router_config
+    from omnilab.errors import ConfigError
+
+    with pytest.raises(ConfigError) as err:
+        router_config(load_robot().network)
+    assert "network.router" in str(err.value)
+
+
 def _auth_robot(tmp_path: Path, ports: tuple[int, int], name: str, password: str) -> Robot:
     users = tmp_path / "users.txt"
     users.write_text("ipc1:secret\nipc2:secret\n")

@@ -18,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -43,24 +44,43 @@ def _need_netns() -> None:
         pytest.skip(why)
 
 
+Cut = Callable[[netbed.NetBed, bool], None]  # (the bed, cut or not)
+
+
+def unplug(host: str) -> Cut:
+    """The host's cable out (its interface down), and back."""
+    return lambda bed, cut: bed.link(host, up=not cut)
+
+
+def drop(host: str, *peers: str) -> Cut:
+    """Every packet between `host` and `peers` dropped, the cables plugged in."""
+    return lambda bed, cut: bed.drop(host, peers, cut)
+
+
 def run_with_cut(
     tmp_path: Path,
-    host: str,
+    cut_by: Cut,
     mission: str = MISSION,
     cable: tuple[tuple[float, float], ...] = ((CUT_AFTER_S, CUT_FOR_S),),
+    *,
+    router: bool = False,
 ) -> tuple[list[dict[str, Any]], float, float]:
-    """The mission across the namespaces with `host`'s cable unplugged as `cable` says (each
-    (after the previous re-plug [s], for [s]); by default once, CUT_AFTER_S into the mission, for
-    CUT_FOR_S); the observer's lines and the monotonic times of the first cut and last re-plug."""
+    """The mission across the namespaces, cut as `cut_by` does and for as long as `cable` says
+    (each (after the previous re-plug [s], for [s]); by default once, CUT_AFTER_S into the
+    mission, for CUT_FOR_S); with `router`, the hosts find each other through a Zenoh router
+    in its own namespace (the second layout). The observer's lines and the monotonic times of
+    the first cut and the last re-plug."""
     _need_netns()
     bed = netbed.NetBed().up()
     group = ProcessGroup(tmp_path / "logs", die_with_parent=True)
     observer: subprocess.Popen[str] | None = None
     lines: list[dict[str, Any]] = []
     try:
-        sets = bed.network_overrides(f"netbed-{os.getpid()}")
+        sets = bed.network_overrides(f"netbed-{os.getpid()}", router=router)
         args = [a for s in sets for a in ("--set", s)]
         cli = [sys.executable, "-m", "omnilab_app.cli"]
+        if router:
+            group.start("router", bed.run_in("router", [*cli, "router", *args]))
         group.start("world", bed.run_in("world", [*cli, "sim", *args]))
         group.start("ipc2", bed.run_in("ipc2", [*cli, "ipc2", *args, "--world-timeout", "40"]))
         group.start("ipc1", bed.run_in("ipc1", [*cli, "ipc1", *args]))
@@ -92,9 +112,9 @@ def run_with_cut(
         for after_s, for_s in cable:
             time.sleep(after_s)
             cut = time.monotonic() if math.isnan(cut) else cut
-            bed.link(host, up=False)
+            cut_by(bed, True)
             time.sleep(for_s)
-            bed.link(host, up=True)
+            cut_by(bed, False)
             back = time.monotonic()
         observer.wait(timeout=90)
         reader.join(timeout=5)
@@ -145,9 +165,17 @@ def _events(lines: list[dict[str, Any]]) -> list[str]:
 
 
 @pytest.mark.timeout(150)
-def test_a_mission_across_three_machines_pauses_while_ipc2_is_unplugged(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    "cut_by", [unplug("ipc2"), drop("ipc2", "world", "ipc1", "obs")], ids=["unplugged", "dropped"]
+)
+def test_a_mission_across_three_machines_pauses_while_ipc2_is_cut_off(
+    tmp_path: Path, cut_by: Cut
+) -> None:
+    # Unplugged: IPC-2's interface down. Dropped: its packets to and from everyone discarded
+    # while the cable stays in (no link state anyone could see, as a failed switch port or a
+    # firewall does it): TCP only finds out by its lease and retransmissions.
     robot = load_robot()
-    lines, _cut, _back = run_with_cut(tmp_path, "ipc2")
+    lines, _cut, _back = run_with_cut(tmp_path, cut_by)
     events = [r["event"] for r in lines if "event" in r]
     start = first(events, "mission_start")
     down = first(events, "link_down", start["t"])
@@ -181,7 +209,7 @@ def test_ipc1_unplugged_stops_the_robot_holds_and_resumes_without_a_lurch(tmp_pa
     # and nothing e-stops: the mission completes once the cable is back, never faster than its
     # plan (0.3 m/s; 20 %: the servo's ripple reached 9 % in free motion, a lurch is more), and
     # the hold is counted in the report (one more than when the run was ready).
-    lines, cut, back = run_with_cut(tmp_path, "ipc1")
+    lines, cut, back = run_with_cut(tmp_path, unplug("ipc1"))
     events = [r["event"] for r in lines if "event" in r]
     kinds = [e["event"] for e in events]
     assert "mission_done" in kinds and "estop" not in kinds, kinds
@@ -207,7 +235,7 @@ def test_the_world_unplugged_from_both_hosts_stops_the_robot_and_both_hold(tmp_p
     # brakes through the shorted motors: a few cm, which the replan from the measured pose
     # absorbs (the 2 m end within 2 cm).
     robot = load_robot()
-    lines, cut, back = run_with_cut(tmp_path, "world")
+    lines, cut, back = run_with_cut(tmp_path, unplug("world"))
     events = [r["event"] for r in lines if "event" in r]
     kinds = [e["event"] for e in events]
     assert "mission_done" in kinds and "estop" not in kinds, _events(lines)
@@ -222,6 +250,55 @@ def test_the_world_unplugged_from_both_hosts_stops_the_robot_and_both_hold(tmp_p
     speeds = [(r["mono"], r["speed"]) for r in lines if "speed" in r]
     after = [(v, t - back) for t, v in speeds if t > back]
     assert after and max(after)[0] <= 0.3 * 1.2, (max(after), _events(lines))
+    travelled_2_m(lines)
+
+
+@pytest.mark.timeout(150)
+def test_ipc1_cut_from_the_world_alone_holds_on_the_drive_bus_and_keeps_its_line(
+    tmp_path: Path,
+) -> None:
+    # The issue's case: IPC-1 cut off from the world for 2 s while driving at 0.3 m/s, IPC-2
+    # still reachable from both. The world's watchdog stops the robot; IPC-1 notices the drive
+    # states stop (drive_timeout_s) and holds, naming the drive bus, instead of latching an
+    # overload on a following error that a lost network built; the serial line to IPC-2 never
+    # goes down (it was never cut); the mission completes, no lurch (20 %, as above).
+    robot = load_robot()
+    lines, cut, back = run_with_cut(tmp_path, drop("ipc1", "world"), cable=((CUT_AFTER_S, 2.0),))
+    events = [r["event"] for r in lines if "event" in r]
+    kinds = [e["event"] for e in events]
+    assert "mission_done" in kinds and "estop" not in kinds, _events(lines)
+    lost = first(events, "drive_lost", cut - 1.0)
+    assert lost["why"] == "no state", lost
+    assert cut - 0.1 <= lost["t"] <= cut + robot.amplifier.drive_timeout_s + 0.5, (lost, cut)
+    first(events, "drive_back", lost["t"])
+    pauses = [e for e in events if e["event"] in ("pause", "pause_cause") and e["t"] >= cut - 0.1]
+    assert pauses and pauses[0]["cause"] == "drive bus lost", _events(lines)
+    assert "link_down" not in kinds, _events(lines)
+    speeds = [(r["mono"], r["speed"]) for r in lines if "speed" in r]
+    stopped = [v for t, v in speeds if cut + 1.0 <= t <= back]
+    assert stopped and max(stopped) < 0.01, stopped
+    after = [(v, t - back) for t, v in speeds if t > back]
+    assert after and max(after)[0] <= 0.3 * 1.2, (max(after), _events(lines))
+    travelled_2_m(lines)
+
+
+@pytest.mark.timeout(150)
+def test_hosts_that_met_through_a_router_drive_on_when_it_goes(tmp_path: Path) -> None:
+    # The second layout: each host knows only the router's address (network.router), learns
+    # the others' from it and connects to them directly. The router's cable out for 3 s
+    # mid-mission then cuts no data path: the line never goes down, and the mission takes its
+    # planned 7.27 s (omnilab check) with at most 1 s to spare, where a path through the router
+    # would have stopped it for the whole cut and Zenoh's reconnect (> 3 s). A loaded machine
+    # may still stall the world for a few tens of ms (a drive hold, under 0.5 s: not a cut).
+    # Had the hosts not met, nothing would run: the mission starts once IPC-1 sees its sonars.
+    lines, _cut, _back = run_with_cut(tmp_path, unplug("router"), router=True)
+    events = [r["event"] for r in lines if "event" in r]
+    kinds = [e["event"] for e in events]
+    assert "link_down" not in kinds and "estop" not in kinds, _events(lines)
+    start, done = first(events, "mission_start"), first(events, "mission_done")
+    assert done["t"] - start["t"] < 7.27 + 1.0, _events(lines)
+    holds = [e["quiet_s"] for e in events if e["event"] == "drive_back"]
+    assert all(quiet < 0.5 for quiet in holds), _events(lines)
     travelled_2_m(lines)
 
 
@@ -243,7 +320,7 @@ def test_a_flapping_cable_crashes_nothing_and_every_frame_is_accounted_for(
     # heartbeat) are all received or counted lost (frames_unaccounted).
     legs = "speed 0.2\naccel 0.5\n" + "line by 1 0\nline by -1 0\n" * 3
     flaps = ((1.8, 0.2),) * FLAPS
-    lines, _cut, _back = run_with_cut(tmp_path, "ipc2", mission=legs, cable=flaps)
+    lines, _cut, _back = run_with_cut(tmp_path, unplug("ipc2"), mission=legs, cable=flaps)
     alive = next(r for r in lines if "hosts_alive_at_the_end" in r)
     assert all(alive["hosts_alive_at_the_end"].values()), alive
     events = [r["event"] for r in lines if "event" in r]

@@ -1,0 +1,47 @@
+"""`omnilab router`: a Zenoh router for a lab's discovery (docs/LABNET.md, "two layouts").
+
+With `network.router` set in the robot description, every host connects to this router alone and
+learns from it where the others listen; they then connect to each other, so the router carries
+discovery, not the 1 kHz drive bus or the serial line (a router that goes away stops nothing that
+runs; a host that starts while it is away waits for it). Listens on `network.router`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from omnilab.errors import ConfigError
+from omnilab.robot import load_robot
+from omnilab_app.cli import add_robot_options
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_robot_options(parser)
+    parser.add_argument(
+        "--duration", metavar="S", type=float, default=None, help="stop after S seconds"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from link.session import router_config
+    from omnilab.runtime import wait_for_stop
+
+    robot = load_robot(args.robot, args.overrides)
+    conf = router_config(robot.network)
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        raise ConfigError(
+            f"cannot open the Zenoh router on {robot.network.router!r}: {exc}",
+            source="network.router",
+        ) from None
+    print(f"router for robot {robot.network.robot_id} on {robot.network.router}", flush=True)
+    try:
+        wait_for_stop(args.duration)
+    finally:
+        session.close()
+    print("router stopped", file=sys.stderr, flush=True)
+    return 0
