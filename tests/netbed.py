@@ -251,7 +251,40 @@ def observe(overrides: Sequence[str], mission: str, timeout_s: float) -> int:
     return 0
 
 
+def probe(overrides: Sequence[str], listen_s: float, role: str = "console") -> int:
+    """An outsider (run in a namespace): open `role`'s session with `overrides` (the console
+    only connects; a role the hosts connect to, e.g. foxglove, is connected to) and print
+    how many of the world's truth samples (`sim/truth`, 50 Hz) reached it within
+    `listen_s`, as one JSON line. A refused session (TLS, password) sees none."""
+    import json
+    import time
+
+    from link.keys import Keys
+    from link.session import open_session
+    from omnilab.robot import load_robot
+
+    robot = load_robot(None, list(overrides))
+    got = [0]
+    with open_session(robot.network, role) as session:
+        sub = session.declare_subscriber(
+            Keys.of(robot.network).sim_truth, lambda _s: got.__setitem__(0, got[0] + 1)
+        )
+        time.sleep(listen_s)
+        sub.undeclare()
+    print(json.dumps({"truth_samples": got[0]}), flush=True)
+    return 0
+
+
 def main(argv: Sequence[str]) -> int:
+    if len(argv) >= 1 and argv[0] == "probe":
+        import argparse
+
+        parser = argparse.ArgumentParser(prog="netbed.py probe")
+        parser.add_argument("--set", dest="overrides", action="append", default=[])
+        parser.add_argument("--listen", type=float, default=3.0)
+        parser.add_argument("--as", dest="role", default="console")
+        args = parser.parse_args(argv[1:])
+        return probe(args.overrides, args.listen, args.role)
     if len(argv) >= 1 and argv[0] == "observe":
         import argparse
 

@@ -7,16 +7,11 @@ reaches nothing. The recipe is docs/LINK.md's.
 
 from __future__ import annotations
 
-import datetime
-import ipaddress
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from cryptography import x509
-from cryptography.hazmat.primitives import hashes, serialization
-from cryptography.hazmat.primitives.asymmetric import ec
-from cryptography.x509.oid import NameOID
+from labcerts import make_ca, make_host, tls_fragment
 
 from link.session import open_session
 from omnilab.robot import Robot, load_robot
@@ -25,79 +20,11 @@ from omnilab_app.launcher import free_port, wait_for
 TOPIC = "omnilab/tls-test"
 
 
-def _name(common: str) -> x509.Name:
-    return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common)])
-
-
-def _pem_key(key: ec.EllipticCurvePrivateKey) -> bytes:
-    return key.private_bytes(
-        serialization.Encoding.PEM,
-        serialization.PrivateFormat.PKCS8,
-        serialization.NoEncryption(),
-    )
-
-
-def make_ca(folder: Path, name: str) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
-    """A self-signed CA, valid for a day, written as <name>-ca.pem."""
-    key = ec.generate_private_key(ec.SECP256R1())
-    now = datetime.datetime.now(datetime.UTC)
-    cert = (
-        x509.CertificateBuilder()
-        .subject_name(_name(f"{name} CA"))
-        .issuer_name(_name(f"{name} CA"))
-        .public_key(key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(now - datetime.timedelta(minutes=5))
-        .not_valid_after(now + datetime.timedelta(days=1))
-        .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
-        .sign(key, hashes.SHA256())
-    )
-    (folder / f"{name}-ca.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
-    return key, cert
-
-
-def make_host(
-    folder: Path, name: str, ca: tuple[ec.EllipticCurvePrivateKey, x509.Certificate]
-) -> tuple[Path, Path]:
-    """A host certificate for 127.0.0.1 / localhost signed by `ca`: (cert, key) files."""
-    ca_key, ca_cert = ca
-    key = ec.generate_private_key(ec.SECP256R1())
-    now = datetime.datetime.now(datetime.UTC)
-    cert = (
-        x509.CertificateBuilder()
-        .subject_name(_name(name))
-        .issuer_name(ca_cert.subject)
-        .public_key(key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(now - datetime.timedelta(minutes=5))
-        .not_valid_after(now + datetime.timedelta(days=1))
-        .add_extension(
-            x509.SubjectAlternativeName(
-                [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
-            ),
-            critical=False,
-        )
-        .sign(ca_key, hashes.SHA256())
-    )
-    cert_path, key_path = folder / f"{name}.pem", folder / f"{name}-key.pem"
-    cert_path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
-    key_path.write_bytes(_pem_key(key))
-    return cert_path, key_path
-
-
 def tls_robot(
     folder: Path, ca_file: Path, host: tuple[Path, Path], endpoints: dict[str, str]
 ) -> Robot:
     """The default robot with `endpoints` and docs/LINK.md's TLS fragment for one host."""
-    cert, key = host
-    conf = folder / f"{cert.stem}.json5"
-    conf.write_text(
-        "{ transport: { link: { tls: {\n"
-        f'    root_ca_certificate: "{ca_file}",\n'
-        f'    listen_certificate: "{cert}", listen_private_key: "{key}",\n'
-        "    enable_mtls: true,\n"
-        f'    connect_certificate: "{cert}", connect_private_key: "{key}" }} }} }} }}\n'
-    )
+    conf = tls_fragment(folder, ca_file, host)
     sets = [f'network.{k}="{v}"' for k, v in endpoints.items()]
     sets += ['network.foxglove=""', 'network.ros2=""', f'network.zenoh_config="{conf}"']
     return load_robot(None, sets)

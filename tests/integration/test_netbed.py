@@ -30,6 +30,7 @@ from omnilab_app.launcher import ProcessGroup
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import netbed
+from labcerts import make_ca, make_host, tls_fragment
 
 REPO = Path(__file__).resolve().parents[2]
 MISSION = "speed 0.3\naccel 0.5\nline by 2 0\n"  # omnilab check: 2 m in 7.27 s
@@ -64,12 +65,16 @@ def run_with_cut(
     cable: tuple[tuple[float, float], ...] = ((CUT_AFTER_S, CUT_FOR_S),),
     *,
     router: bool = False,
+    host_sets: dict[str, list[str]] | None = None,
+    during: Callable[[netbed.NetBed, list[str]], None] | None = None,
 ) -> tuple[list[dict[str, Any]], float, float]:
     """The mission across the namespaces, cut as `cut_by` does and for as long as `cable` says
     (each (after the previous re-plug [s], for [s]); by default once, CUT_AFTER_S into the
     mission, for CUT_FOR_S); with `router`, the hosts find each other through a Zenoh router
-    in its own namespace (the second layout). The observer's lines and the monotonic times of
-    the first cut and the last re-plug."""
+    in its own namespace (the second layout); `host_sets` adds `--set` values for one host
+    (world, ipc1, ipc2, obs); `during(bed, args)` runs once the mission has started, before
+    the cuts. The observer's lines and the monotonic times of the first cut and the last
+    re-plug."""
     _need_netns()
     bed = netbed.NetBed().up()
     group = ProcessGroup(tmp_path / "logs", die_with_parent=True)
@@ -78,15 +83,20 @@ def run_with_cut(
     try:
         sets = bed.network_overrides(f"netbed-{os.getpid()}", router=router)
         args = [a for s in sets for a in ("--set", s)]
+
+        def of(host: str) -> list[str]:
+            return [*args, *(a for s in (host_sets or {}).get(host, []) for a in ("--set", s))]
+
         cli = [sys.executable, "-m", "omnilab_app.cli"]
         if router:
             group.start("router", bed.run_in("router", [*cli, "router", *args]))
-        group.start("world", bed.run_in("world", [*cli, "sim", *args]))
-        group.start("ipc2", bed.run_in("ipc2", [*cli, "ipc2", *args, "--world-timeout", "40"]))
-        group.start("ipc1", bed.run_in("ipc1", [*cli, "ipc1", *args]))
+        group.start("world", bed.run_in("world", [*cli, "sim", *of("world")]))
+        ipc2 = [*cli, "ipc2", *of("ipc2"), "--world-timeout", "40"]
+        group.start("ipc2", bed.run_in("ipc2", ipc2))
+        group.start("ipc1", bed.run_in("ipc1", [*cli, "ipc1", *of("ipc1")]))
         observe = [sys.executable, str(REPO / "tests" / "netbed.py"), "observe"]
         observer = subprocess.Popen(
-            bed.run_in("obs", [*observe, "--mission", mission, *args, "--timeout", "100"]),
+            bed.run_in("obs", [*observe, "--mission", mission, *of("obs"), "--timeout", "100"]),
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
@@ -108,6 +118,8 @@ def run_with_cut(
         reader = threading.Thread(target=read, daemon=True)
         reader.start()
         assert started.wait(80.0), _logs(group, lines)
+        if during is not None:
+            during(bed, args)
         cut = back = math.nan
         for after_s, for_s in cable:
             time.sleep(after_s)
@@ -300,6 +312,85 @@ def test_hosts_that_met_through_a_router_drive_on_when_it_goes(tmp_path: Path) -
     holds = [e["quiet_s"] for e in events if e["event"] == "drive_back"]
     assert all(quiet < 0.5 for quiet in holds), _events(lines)
     travelled_2_m(lines)
+
+
+@pytest.mark.timeout(150)
+def test_the_platform_over_mutual_tls_and_passwords_refuses_every_outsider(
+    tmp_path: Path,
+) -> None:
+    # Every host on tls/ endpoints with a certificate of the lab's CA for its own address and
+    # a user and password (docs/LINK.md): the mission runs across the namespaces. Meanwhile
+    # outsiders on the observer's machine try to hear the world's truth (50 Hz): connecting,
+    # with a certificate another CA signed, with the lab's certificate and a wrong password,
+    # or in plain TCP to the same ports; and listening where the hosts connect (the endpoints
+    # of the viewers' servers), with another CA's certificate or a wrong password. None hears
+    # a sample, while one more with the lab's certificate and the right password does (so the
+    # probe could hear).
+    certs = tmp_path / "certs"
+    certs.mkdir()
+    cas = {"lab": make_ca(certs, "lab"), "rogue": make_ca(certs, "rogue")}
+    users = certs / "users.txt"
+    users.write_text("".join(f"{h}:{h}-secret\n" for h in ("world", "ipc1", "ipc2", "obs")))
+    where = netbed.NetBed()  # the addresses only (the bed itself is made by run_with_cut)
+    tls = [
+        f'network.world="tls/{where.address("world")}:7447"',
+        f'network.ipc1="tls/{where.address("ipc1")}:7448"',
+        f'network.ipc2="tls/{where.address("ipc2")}:7449"',
+    ]
+    # The hosts also connect where two viewers' servers would listen: there, two outsiders.
+    to_outsiders = [
+        f'network.foxglove="tls/{where.address("obs")}:7453"',
+        f'network.ros2="tls/{where.address("obs")}:7454"',
+    ]
+
+    def sets(host: str, ca: str = "lab", password: str = "") -> list[str]:
+        pair = make_host(certs, f"{host}-{ca}-{password}", cas[ca], where.address(host))
+        login = {"user": host, "password": password or f"{host}-secret"}
+        conf = tls_fragment(
+            certs, certs / "lab-ca.pem", pair, {**login, "dictionary_file": str(users)}
+        )
+        return [*tls, f'network.zenoh_config="{conf}"']
+
+    host_sets = {h: [*sets(h), *to_outsiders] for h in ("world", "ipc1", "ipc2")}
+    host_sets["obs"] = sets("obs")
+    outsiders = {
+        "rogue connecting": ("console", sets("obs", ca="rogue")),
+        "wrong password connecting": ("console", sets("obs", password="wrong")),
+        "plain TCP": ("console", [s.replace("tls/", "tcp/") for s in tls]),
+        "rogue listening": ("foxglove", [*sets("obs", ca="rogue"), *to_outsiders]),
+        "wrong password listening": ("ros2", [*sets("obs", password="wrong"), *to_outsiders]),
+        "the lab's own": ("console", sets("obs")),
+    }
+    heard: dict[str, int] = {}
+
+    def listen(bed: netbed.NetBed, args: list[str]) -> None:
+        probe = [sys.executable, str(REPO / "tests" / "netbed.py"), "probe", "--listen", "4"]
+        running = {
+            name: subprocess.Popen(
+                bed.run_in(
+                    "obs", [*probe, "--as", role, *args, *(a for s in extra for a in ("--set", s))]
+                ),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+                cwd=REPO,
+            )
+            for name, (role, extra) in outsiders.items()
+        }
+        for name, proc in running.items():
+            out, _ = proc.communicate(timeout=40)
+            last = out.strip().splitlines()[-1] if out.strip() else ""
+            heard[name] = json.loads(last)["truth_samples"] if last.startswith("{") else -1
+            assert heard[name] >= 0, (name, out)
+
+    lines, _cut, _back = run_with_cut(
+        tmp_path, unplug("obs"), cable=(), host_sets=host_sets, during=listen
+    )
+    kinds = [r["event"]["event"] for r in lines if "event" in r]
+    assert "mission_done" in kinds, _events(lines)
+    travelled_2_m(lines)
+    assert heard.pop("the lab's own") > 50, heard  # 4 s at 50 Hz, less the connect time
+    assert heard == dict.fromkeys(heard, 0), heard
 
 
 FLAPS = 15  # down 200 ms every 2 s for 30 s
