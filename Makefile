@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: run test test-busy lint typecheck unit bench clean tools
+.PHONY: run test test-busy lint typecheck unit bench fuzz clean tools
 
 # The console's end-to-end test drives `omnilab up` in tmux, as a person would; install it from
 # the system's packages if it is missing (as root, e.g. in CI), or say how.
@@ -50,5 +50,13 @@ test-busy: $(STAMP) tools
 bench: $(STAMP)
 	$(BIN)/python -m bench
 
+# Coverage-guided fuzzing of the serial line's receive side (fuzz/serial_rx.py) for FUZZ_S
+# seconds: new inputs go to a scratch folder, the kept corpus is read only; an input that breaks
+# a property is written as crash-* here: add it to fuzz/corpus/serial_rx with the fix.
+FUZZ_S ?= 300
+fuzz: $(STAMP)
+	mkdir -p .fuzz-scratch
+	$(BIN)/python -m fuzz serial_rx .fuzz-scratch fuzz/corpus/serial_rx -max_total_time=$(FUZZ_S)
+
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache .fuzz-scratch

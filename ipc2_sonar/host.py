@@ -205,7 +205,7 @@ def run_ipc2(
             data = core.status(t)
             data["world"] = pinger.counters()
             data["link"] = link.publish()
-            data["scheduler"] = sched.stats.summary()
+            data["scheduler"] = {**sched.stats.summary(), "tasks": sched.task_stats()}
             return data
 
         sched.add_periodic("status", STATUS_PERIOD_S, status_task, priority=20, offset_ticks=1)
