@@ -9,6 +9,7 @@ The model, the gate, misses and the reasons: docs/IPC2.md, "The sonar filter".
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
@@ -54,11 +55,24 @@ class FilterStats:
 
 
 def _filterpy() -> tuple[Any, Callable[..., Any]]:
-    """filterpy's KalmanFilter and Q_discrete_white_noise (the module docstring says why late)."""
-    from filterpy.common import Q_discrete_white_noise
+    """filterpy's KalmanFilter and the process noise for a step (the module docstring says why
+    late)."""
     from filterpy.kalman import KalmanFilter
 
-    return KalmanFilter, Q_discrete_white_noise
+    return KalmanFilter, _process_noise
+
+
+@functools.lru_cache(maxsize=64)
+def _process_noise(dt: float, var: float) -> np.ndarray:
+    """filterpy's Q_discrete_white_noise(dim=2, dt, var), kept per (dt, var): a sensor's steps
+    are its firing period, a handful of distinct floats a run, and each call of filterpy's
+    builds it through scipy's block_diag (half a track's update, py-spy on IPC-2). Read-only,
+    since every track with that step shares it."""
+    from filterpy.common import Q_discrete_white_noise
+
+    q: np.ndarray = Q_discrete_white_noise(dim=2, dt=dt, var=var)
+    q.flags.writeable = False
+    return q
 
 
 class SonarTrack:
@@ -67,7 +81,7 @@ class SonarTrack:
     def __init__(self, sensor: int, params: SonarFilter):
         self.sensor = sensor
         self.params = params
-        kalman_filter, self._q_white_noise = _filterpy()
+        kalman_filter, self._process_noise = _filterpy()
         self.kf = kalman_filter(dim_x=2, dim_z=1)
         self.kf.H = np.array([[1.0, 0.0]])
         self._raw: deque[float] = deque(maxlen=params.median_window)
@@ -124,7 +138,7 @@ class SonarTrack:
         dt = max(0.0, t - self._t)
         if dt > 0:
             self.kf.F = np.array([[1.0, dt], [0.0, 1.0]])
-            self.kf.Q = self._q_white_noise(dim=2, dt=dt, var=self.params.process_accel_std_m_s2**2)
+            self.kf.Q = self._process_noise(dt, self.params.process_accel_std_m_s2**2)
             self.kf.predict()
         self._t = t
 

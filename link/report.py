@@ -132,8 +132,11 @@ class Ipc1Report:
     version: int = REPORT_VERSION
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready, the wire's keys (tuples as lists)."""
-        return _plain(dataclasses.asdict(self))
+        """JSON-ready, the wire's keys (tuples as lists): what `dataclasses.asdict` and a walk
+        turning tuples into lists would give, in one walk without asdict's deep copies (a
+        third of IPC-1's 5 Hz report task, py-spy)."""
+        plain: dict[str, Any] = _plain(self)
+        return plain
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Ipc1Report:
@@ -145,9 +148,22 @@ class Ipc1Report:
             raise ReportError(exc.format_message()) from None
 
 
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+_LEAVES = (float, int, str, bool, type(None))
+
+
 def _plain(value: Any) -> Any:
+    if isinstance(value, _LEAVES):
+        return value
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_plain(v) for v in value]
+    names = _FIELD_NAMES.get(type(value))
+    if names is None and dataclasses.is_dataclass(value) and not isinstance(value, type):
+        names = _FIELD_NAMES.setdefault(
+            type(value), tuple(f.name for f in dataclasses.fields(value))
+        )
+    if names is not None:
+        return {name: _plain(getattr(value, name)) for name in names}
     return value

@@ -20,7 +20,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -212,6 +212,25 @@ def freeze_heap() -> None:
         gc.callbacks.append(GC_WATCH)
 
 
+def linear_percentiles(values: np.ndarray, percents: Sequence[float]) -> list[float]:
+    """`np.percentile(values, percents)` (its default, linear method), bit for bit, from one
+    `np.partition`: np.percentile's own machinery cost ~40 us a call, and every host's 5 Hz
+    report asks for three of them inside its tick (py-spy: most of IPC-2's status task)."""
+    n = values.size
+    spots = []
+    for p in percents:
+        at = (p / 100) * (n - 1)  # numpy's virtual index; gamma is its fraction
+        lo = math.floor(at)
+        spots.append((lo, min(lo + 1, n - 1), at - lo))
+    part = np.partition(values, sorted({i for lo, hi, _ in spots for i in (lo, hi)}))
+    out = []
+    for lo, hi, gamma in spots:
+        a, b = float(part[lo]), float(part[hi])
+        diff = b - a  # numpy's _lerp: from the nearer end
+        out.append(b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma)
+    return out
+
+
 @dataclass
 class TickStats:
     """Lateness of tick starts past their deadline, and overruns.
@@ -266,7 +285,7 @@ class TickStats:
                 **whole,
             }
         late = self.lateness_s[:n]
-        p50, p99 = np.percentile(late, [50, 99])
+        p50, p99 = linear_percentiles(late, (50.0, 99.0))
         return {
             "ticks": self.ticks,
             "overruns": self.overruns,
@@ -274,7 +293,7 @@ class TickStats:
             "late_p50_s": float(p50),
             "late_p99_s": float(p99),
             "late_max_s": float(late.max()),
-            "busy_p99_s": float(np.percentile(self.busy_s[:n], 99)),
+            "busy_p99_s": linear_percentiles(self.busy_s[:n], (99.0,))[0],
             "task_errors": self.task_errors,
             **whole,
         }

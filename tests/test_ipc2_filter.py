@@ -124,3 +124,20 @@ def test_never_heard_anything_is_invalid() -> None:
     track = SonarTrack(0, PARAMS)
     r = track.update(0.0, None)
     assert not r.valid and r.filtered_m is None and math.isinf(r.age_s)
+
+
+@pytest.mark.parametrize("dt", [0.12, 0.120000000000001, 0.03, 1.5])
+def test_the_kept_process_noise_is_filterpys_and_cannot_change(dt: float) -> None:
+    # Each step's Q is kept per (dt, var) instead of rebuilt by filterpy at every ping; it must
+    # be the very matrix filterpy's Q_discrete_white_noise builds (the constant-velocity
+    # model's var * [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]), and shared, so never writable.
+    from filterpy.common import Q_discrete_white_noise
+
+    from ipc2_sonar.filter import _process_noise
+
+    q = _process_noise(dt, 0.25)
+    assert np.array_equal(q, Q_discrete_white_noise(dim=2, dt=dt, var=0.25))
+    assert np.array_equal(q, 0.25 * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]]))
+    assert _process_noise(dt, 0.25) is q
+    with pytest.raises(ValueError):
+        q[0, 0] = 1.0

@@ -36,6 +36,31 @@ def test_ipc1s_report_reads_back_as_the_record_it_built(robot: Robot) -> None:
     assert sonar_fresh(built) == sonar_fresh(wire)
 
 
+def test_the_wire_dict_is_asdict_with_tuples_as_lists(robot: Robot) -> None:
+    # to_dict's documented meaning, taken literally as the reference: dataclasses.asdict, then
+    # every tuple a list; checked on a report with every part filled in (a jog, the scheduler's
+    # statistics, wheels, sonar, the link), keys in the same order.
+    import dataclasses
+
+    def reference(value: object) -> object:
+        if isinstance(value, dict):
+            return {k: reference(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [reference(v) for v in value]
+        return value
+
+    run = VirtualRun(robot, load_world("lab"), seed=1)
+    run.boot()
+    run.command("jog", dir="left")
+    for _ in range(300):
+        run.step()
+    built = run.controller.snapshot(run.t)
+    assert built.executive["tasks"] and built.link.stats and built.sonar  # all there
+    expected = reference(dataclasses.asdict(built))
+    assert built.to_dict() == expected
+    assert json.dumps(built.to_dict()) == json.dumps(expected)  # the same bytes on the wire
+
+
 def test_a_partial_report_takes_defaults_and_unknown_keys_are_left() -> None:
     r = Ipc1Report.from_dict({"t": 1.5, "pose": {"x": 1.0}, "from_a_newer_ipc1": {"a": 1}})
     assert r.t == 1.5 and r.pose.x == 1.0 and math.isnan(r.pose.y)

@@ -8,9 +8,13 @@ import resource
 import threading
 import time
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
-from omnilab.runtime import Scheduler, Tick, VirtualClock, WallClock
+from omnilab.runtime import Scheduler, Tick, VirtualClock, WallClock, linear_percentiles
 
 
 def test_tasks_run_in_priority_order_at_their_periods():
@@ -332,3 +336,22 @@ def test_wait_for_stop_returns_on_sigterm_and_gives_the_handler_back():
     t0 = time.monotonic()
     wait_for_stop(0.2, poll_s=0.05)  # no signal: the duration ends it
     assert time.monotonic() - t0 >= 0.2
+
+
+@given(
+    hnp.arrays(
+        np.float64,
+        st.integers(1, 5000),
+        elements=st.floats(0.0, 0.05, allow_subnormal=False),  # lateness [s]
+    ),
+    st.lists(st.floats(0.0, 100.0), min_size=1, max_size=3),
+)
+@settings(max_examples=200, deadline=None)
+def test_linear_percentiles_are_numpys_bit_for_bit(
+    values: np.ndarray, percents: list[float]
+) -> None:
+    # The reports' p50/p99 come from linear_percentiles now; they must be np.percentile's
+    # (its default "linear" method) exactly, so no report changes by a bit.
+    assert linear_percentiles(values, percents) == [
+        float(v) for v in np.percentile(values, percents)
+    ]
