@@ -392,6 +392,13 @@ class MissionRunner:
                 self._cause_before_loss = self.cause
                 self._change_cause(t_s, PauseCause.DRIVE_LOST)
             return
+        if self.cause is PauseCause.DRIVE_LOST and self.robot.mission.after_drive_loss == "wait":
+            # The robot description asks for a person after a drive loss: the operator's
+            # `resume` carries on (and an obstacle still there stops it again).
+            self._cause_before_loss = None
+            self._operator_hold = True
+            self._change_cause(t_s, PauseCause.OPERATOR)
+            return
         if self.cause is PauseCause.DRIVE_LOST and self._cause_before_loss is not None:
             before, self._cause_before_loss = self._cause_before_loss, None
             self._change_cause(t_s, before)

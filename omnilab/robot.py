@@ -116,6 +116,16 @@ class Amplifier:
 
 
 @dataclass(frozen=True, kw_only=True)
+class MissionPolicy:
+    """What a mission does when the robot could not be driven for a while (docs/IPC1.md)."""
+
+    # After a drive hold (IPC-1 lost the drive bus: a cut cable, a stalled world): "resume"
+    # replans from the measured pose and carries on once the way ahead is clear; "wait" stays
+    # paused, cause "operator", until the operator resumes (a lab that wants a person to look).
+    after_drive_loss: Literal["resume", "wait"] = spec("resume")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Body:
     mass_kg: float = spec(min=0.1, max=1000.0, unit="kg")
     radius_m: float = spec(min=0.01, max=5.0, unit="m")  # round chassis
@@ -396,6 +406,7 @@ class Robot:
     serial: Serial = spec(default_factory=Serial)
     network: Network = spec(default_factory=Network)
     ros2: Ros2 = spec(default_factory=Ros2)
+    mission: MissionPolicy = spec(default_factory=MissionPolicy)
     source: str = field(default="<memory>", init=False, compare=False)
 
     @property

@@ -27,6 +27,7 @@ from integration.harness import Stack
 from ipc1_harness import Rig, SimDrive
 
 from ipc1_control.bases import Mode
+from ipc1_control.commands import parse_command
 from ipc1_control.executive import DRIVE_LOST
 from link.bus import DriveState
 from omnilab.errors import ConfigError
@@ -203,6 +204,34 @@ def test_a_mission_pauses_on_a_quiet_bus_and_replans_from_the_measured_pose(robo
     assert not events(rig, "estop")
     # The rest was replanned from the measured pose to the same goal, (1, 0): the odometer
     # counted the coasting during the gap (one straight increment, exact on a line).
+    x, y, _ = rig.truth_xy()
+    assert math.hypot(x - 1.0, y) < 0.01
+
+
+def test_a_robot_description_may_ask_for_the_operator_after_a_drive_loss() -> None:
+    # mission.after_drive_loss = "wait": the same loss, but when the drive is back the mission
+    # stays paused (cause "operator") however clear the way, until the operator resumes; then
+    # it replans from the measured pose and ends on the line's goal as above.
+    robot = load_robot(None, ["amplifier.drive_timeout_s=0.02", 'mission.after_drive_loss="wait"'])
+    rig, drive = quiet_rig(robot, sonar_period_s=0.05)
+    rig.run(0.1)
+    rig.start("speed 0.3\naccel 0.5\nline by 1 0\n")
+    rig.run(1.2)
+    drive.quiet = True
+    rig.run(0.3)
+    drive.quiet = False
+    rig.run(3.0)  # back for longer than any clear-way hold (mission.HOLD_S, 1 s)
+    assert rig.c.mission.phase.value == "paused" and rig.c.mission.cause.value == "operator"
+    (changed,) = events(rig, "pause_cause")
+    assert (changed["was"], changed["cause"]) == (DRIVE_LOST, "operator")
+    assert not events(rig, "resume")
+    replies: list[dict[str, Any]] = []
+    rig.c.submit(parse_command({"cmd": "resume"}, robot), replies.append)  # the operator
+    rig.step()
+    assert replies and replies[0]["ok"], replies
+    assert rig.run(10.0, rig.mission_over)
+    assert rig.c.mission.phase.value == "done"
+    assert [e["why"] for e in events(rig, "resume")] == ["operator"]
     x, y, _ = rig.truth_xy()
     assert math.hypot(x - 1.0, y) < 0.01
 

@@ -167,6 +167,29 @@ def travelled_2_m(lines: list[dict[str, Any]]) -> None:
     assert math.hypot(dx - 2.0, dy) < 0.02, (dx, dy, final, _events(lines))
 
 
+def held_on_the_drive_bus(lines: list[dict[str, Any]], cut: float, back: float) -> list[str]:
+    """IPC-1 held on a lost drive bus and the mission went on: no e-stop, the hold ("no state")
+    drive_timeout_s after the last state (the cut, or a state in flight; 0.5 s for a loaded
+    machine; no earlier than the cut) and its end, the pause's cause the drive bus, no lurch
+    above the plan's 0.3 m/s once back (20 %: the servo's ripple reached 9 % in free motion),
+    the whole 2 m. The events' kinds."""
+    robot = load_robot()
+    events = [r["event"] for r in lines if "event" in r]
+    kinds = [e["event"] for e in events]
+    assert "mission_done" in kinds and "estop" not in kinds, _events(lines)
+    lost = first(events, "drive_lost", cut - 1.0)
+    assert lost["why"] == "no state", lost
+    assert cut - 0.1 <= lost["t"] <= cut + robot.amplifier.drive_timeout_s + 0.5, (lost, cut)
+    first(events, "drive_back", lost["t"])
+    pauses = [e for e in events if e["event"] in ("pause", "pause_cause") and e["t"] >= cut - 0.1]
+    assert pauses and pauses[0]["cause"] == "drive bus lost", _events(lines)
+    speeds = [(r["mono"], r["speed"]) for r in lines if "speed" in r]
+    after = [(v, t - back) for t, v in speeds if t > back]
+    assert after and max(after)[0] <= 0.3 * 1.2, (max(after), _events(lines))
+    travelled_2_m(lines)
+    return kinds
+
+
 def _events(lines: list[dict[str, Any]]) -> list[str]:
     """Every event, short, for a failure's message."""
     return [
@@ -246,23 +269,8 @@ def test_the_world_unplugged_from_both_hosts_stops_the_robot_and_both_hold(tmp_p
     # (20 %, as for IPC-1's cable). The robot coasts for at most watchdog_s at 0.3 m/s, then
     # brakes through the shorted motors: a few cm, which the replan from the measured pose
     # absorbs (the 2 m end within 2 cm).
-    robot = load_robot()
     lines, cut, back = run_with_cut(tmp_path, unplug("world"))
-    events = [r["event"] for r in lines if "event" in r]
-    kinds = [e["event"] for e in events]
-    assert "mission_done" in kinds and "estop" not in kinds, _events(lines)
-    lost = first(events, "drive_lost", cut - 1.0)
-    assert lost["why"] == "no state", lost
-    # The hold starts drive_timeout_s after the last state (the cut, or a state in flight),
-    # with 0.5 s for a loaded machine; and no earlier than the cut.
-    assert cut - 0.1 <= lost["t"] <= cut + robot.amplifier.drive_timeout_s + 0.5, (lost, cut)
-    first(events, "drive_back", lost["t"])
-    pauses = [e for e in events if e["event"] in ("pause", "pause_cause") and e["t"] >= cut - 0.1]
-    assert pauses and pauses[0]["cause"] == "drive bus lost", _events(lines)
-    speeds = [(r["mono"], r["speed"]) for r in lines if "speed" in r]
-    after = [(v, t - back) for t, v in speeds if t > back]
-    assert after and max(after)[0] <= 0.3 * 1.2, (max(after), _events(lines))
-    travelled_2_m(lines)
+    held_on_the_drive_bus(lines, cut, back)
 
 
 @pytest.mark.timeout(150)
@@ -274,24 +282,12 @@ def test_ipc1_cut_from_the_world_alone_holds_on_the_drive_bus_and_keeps_its_line
     # states stop (drive_timeout_s) and holds, naming the drive bus, instead of latching an
     # overload on a following error that a lost network built; the serial line to IPC-2 never
     # goes down (it was never cut); the mission completes, no lurch (20 %, as above).
-    robot = load_robot()
     lines, cut, back = run_with_cut(tmp_path, drop("ipc1", "world"), cable=((CUT_AFTER_S, 2.0),))
-    events = [r["event"] for r in lines if "event" in r]
-    kinds = [e["event"] for e in events]
-    assert "mission_done" in kinds and "estop" not in kinds, _events(lines)
-    lost = first(events, "drive_lost", cut - 1.0)
-    assert lost["why"] == "no state", lost
-    assert cut - 0.1 <= lost["t"] <= cut + robot.amplifier.drive_timeout_s + 0.5, (lost, cut)
-    first(events, "drive_back", lost["t"])
-    pauses = [e for e in events if e["event"] in ("pause", "pause_cause") and e["t"] >= cut - 0.1]
-    assert pauses and pauses[0]["cause"] == "drive bus lost", _events(lines)
+    kinds = held_on_the_drive_bus(lines, cut, back)
     assert "link_down" not in kinds, _events(lines)
     speeds = [(r["mono"], r["speed"]) for r in lines if "speed" in r]
     stopped = [v for t, v in speeds if cut + 1.0 <= t <= back]
     assert stopped and max(stopped) < 0.01, stopped
-    after = [(v, t - back) for t, v in speeds if t > back]
-    assert after and max(after)[0] <= 0.3 * 1.2, (max(after), _events(lines))
-    travelled_2_m(lines)
 
 
 @pytest.mark.timeout(150)
