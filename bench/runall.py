@@ -34,6 +34,7 @@ ALL = (
     "sonar",
     "virtual",
     "system",
+    "flood",
     "platform",
     "viewers",
     "console",

@@ -53,3 +53,20 @@ def test_link_integrity_rejects_corrupted_frames_and_accepts_none() -> None:
     assert r["corrupted_rejected"] > 20, r
     assert r["corrupted_accepted"] == 0, r
     assert 0 < r["scans_accepted"] < r["scans_sent"], r
+
+
+def test_a_flood_of_bad_input_is_all_answered_and_no_host_falls() -> None:
+    # bench.flood's short run: 600 requests a second, 4 s, into ipc1/cmd, sim/edit and
+    # link/faults, mostly bad. What it measures (the ticks' lateness) is a figure; what must
+    # hold whatever the machine is that every query got an answer, the hosts are all alive,
+    # nothing e-stopped the robot at rest, and the bad profiles were counted, not applied.
+    from bench.flood import run
+
+    result = run(quick=True)
+    req = result["flood"]["requests"]
+    assert req["cmd_sent"] > 100 and req["cmd_answered"] == req["cmd_sent"], req
+    assert req["cmd_refused_with_reason"] + req["cmd_ok"] == req["cmd_answered"], req
+    assert req["edit_answered"] == req["edit_sent"] == req["edit_refused"], req
+    assert all(result["hosts_alive"].values()), result["hosts_alive"]
+    assert result["estop_after"] is False
+    assert result["faults_rejected"] == req["faults_put"], result
