@@ -27,6 +27,7 @@ from typing import Any
 from bench import bench_main, machine
 from bench.platform import window_lateness
 from bench.system import _System, figure
+from link.zenoh_wire import query_stats
 from omnilab_app.launcher import ProcessGroup
 
 RATE_HZ = 600  # requests a second in all: ipc1/cmd 300, sim/edit 200, link/faults 100
@@ -168,6 +169,7 @@ def run(quick: bool) -> dict[str, Any]:
             quiet = _window(system, seconds)
             flooded = _flood(system, seconds)
             after = system.status()
+            link_stats = query_stats(system.session, system.keys)
             alive = {name: child.alive() for name, child in group.children.items()}
         finally:
             system.close()
@@ -203,7 +205,8 @@ def run(quick: bool) -> dict[str, Any]:
         "quiet": quiet,
         "flood": flooded,
         "estop_after": after.get("mode") == "estop",
-        "faults_rejected": after.get("link", {}).get("stats", {}).get("faults_rejected"),
+        # Each host counts the bad profiles it got and ignored (link/stats/<role>).
+        "faults_rejected": {role: st.get("faults_rejected") for role, st in link_stats.items()},
         "hosts_alive": alive,
     }
 

@@ -69,4 +69,4 @@ def test_a_flood_of_bad_input_is_all_answered_and_no_host_falls() -> None:
     assert req["edit_answered"] == req["edit_sent"] == req["edit_refused"], req
     assert all(result["hosts_alive"].values()), result["hosts_alive"]
     assert result["estop_after"] is False
-    assert result["faults_rejected"] == req["faults_put"], result
+    assert result["faults_rejected"] == {"ipc1": req["faults_put"], "ipc2": req["faults_put"]}
