@@ -85,9 +85,10 @@ def faults_payload(rng: random.Random) -> bytes:
 
 def _schedulers(system: _System) -> dict[str, dict[str, Any]]:
     """Each host's scheduler summary, as its own report has it (IPC-1's executive)."""
-    out = {"ipc1": dict(system.status().get("executive", {}))}
-    out["ipc2"] = dict(system.ipc2_status.get("scheduler", {}))
-    return out
+    ipc1, ipc2 = system.status(), system.ipc2_status
+    out = {"ipc1": {**ipc1.get("executive", {}), "t": ipc1.get("t")}}
+    out["ipc2"] = {**ipc2.get("scheduler", {}), "t": ipc2.get("t")}  # each host's own clock
+    return {host: d for host, d in out.items() if d.get("t") is not None}
 
 
 def _window(system: _System, seconds: float) -> dict[str, Any]:
@@ -100,7 +101,7 @@ def _window(system: _System, seconds: float) -> dict[str, Any]:
             start[host], end[host], period_s=period_s, task="servo" if host == "ipc1" else None
         )
         for host in ("ipc1", "ipc2")
-        if start[host] and end[host]
+        if host in start and host in end
     }
 
 
