@@ -51,12 +51,16 @@ class WorldUnreachable(OmnilabError):
 
 
 class ZenohPinger:
-    """Fires a group as one `sonar/ping` query; the reply callback only stores bytes."""
+    """Fires a group as one `sonar/ping` query; the reply callback only stores bytes. The
+    query goes through a querier declared once, not `session.get` with its key each time."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, timeout_s: float):
         self.session = session
         self.key = keys.sonar_ping
         self.timeout_s = timeout_s
+        self._querier = session.declare_querier(
+            self.key, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE
+        )
         self._lock = threading.Lock()
         self._awaited: int | None = None
         self._payloads: list[bytes] = []
@@ -82,18 +86,18 @@ class ZenohPinger:
                     self._payloads.append(data)
 
         try:
-            self.session.get(
-                self.key,
+            self._querier.get(
                 # Run on Zenoh's thread (it only stores bytes): a plain function would be
                 # `indirect`, each get starting a Python thread of its own, which the tick
                 # thread then waited for at every ping (Thread.start; py-spy, 34 a second).
                 zenoh.handlers.Callback(on_reply, indirect=False),
                 payload=encode_ping_request(sensors),
-                timeout=self.timeout_s,
-                consolidation=zenoh.ConsolidationMode.NONE,
             )
         except zenoh.ZError:
             self.send_errors += 1
+
+    def undeclare(self) -> None:
+        self._querier.undeclare()
 
     def take(self, ping_id: int) -> Echoes | None:
         with self._lock:
@@ -191,6 +195,7 @@ def run_ipc2(
         wire = ZenohWire(session, keys, "ipc2")  # declares the liveliness token alive/ipc2
         closers.append(wire)
         pinger = ZenohPinger(session, keys, timeout_s=max(0.05, 2 * robot.sonar.listen_window_s))
+        closers.append(pinger)
         core, endpoint = build_ipc2(robot, sched, clock, wire, pinger, scan_mode=scan_mode)
         link = LinkControl(session, keys, endpoint)
         closers.append(link)
