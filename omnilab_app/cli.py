@@ -54,6 +54,13 @@ def add_robot_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_duration_option(parser: argparse.ArgumentParser) -> None:
+    """`--duration S` of every long-running process: stop by itself after S seconds."""
+    parser.add_argument(
+        "--duration", metavar="S", type=float, default=None, help="stop after S seconds"
+    )
+
+
 def _selected(argv: Sequence[str]) -> str | None:
     """The sub-command named on the command line, if any (the first word that is one)."""
     for word in argv:

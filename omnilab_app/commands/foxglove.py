@@ -11,7 +11,7 @@ import argparse
 
 from omnilab.errors import UsageError
 from omnilab.robot import load_robot
-from omnilab_app.cli import add_robot_options
+from omnilab_app.cli import add_duration_option, add_robot_options
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -22,9 +22,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--host", metavar="ADDR", default="127.0.0.1", help="address to listen on (loopback)"
     )
-    parser.add_argument(
-        "--duration", metavar="S", type=float, default=None, help="stop after S seconds"
-    )
+    add_duration_option(parser)
 
 
 def run(args: argparse.Namespace) -> int:

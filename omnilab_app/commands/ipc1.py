@@ -5,14 +5,12 @@ from __future__ import annotations
 import argparse
 
 from omnilab.robot import load_robot
-from omnilab_app.cli import add_robot_options
+from omnilab_app.cli import add_duration_option, add_robot_options
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     add_robot_options(parser)
-    parser.add_argument(
-        "--duration", metavar="S", type=float, default=None, help="stop after S seconds"
-    )
+    add_duration_option(parser)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from omnilab.robot import load_robot
-from omnilab_app.cli import add_robot_options
+from omnilab_app.cli import add_duration_option, add_robot_options
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -24,9 +24,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=10.0,
         help="give up with exit code 3 if the world is not seen within S seconds (default 10)",
     )
-    parser.add_argument(
-        "--duration", metavar="S", type=float, default=None, help="stop after S seconds"
-    )
+    add_duration_option(parser)
 
 
 def run(args: argparse.Namespace) -> int:

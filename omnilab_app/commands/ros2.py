@@ -12,7 +12,7 @@ import argparse
 
 from omnilab.errors import UsageError
 from omnilab.robot import load_robot
-from omnilab_app.cli import add_robot_options
+from omnilab_app.cli import add_duration_option, add_robot_options
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -23,9 +23,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="the ROS 2 side's Zenoh router (default: ros2.router, tcp/127.0.0.1:7447)",
     )
-    parser.add_argument(
-        "--duration", metavar="S", type=float, default=None, help="stop after S seconds"
-    )
+    add_duration_option(parser)
 
 
 def run(args: argparse.Namespace) -> int:

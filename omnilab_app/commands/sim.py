@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from omnilab.robot import load_robot
-from omnilab_app.cli import add_robot_options
+from omnilab_app.cli import add_duration_option, add_robot_options
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -19,9 +19,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--list", action="store_true", help="list the shipped worlds and those in examples/worlds"
     )
-    parser.add_argument(
-        "--duration", metavar="S", type=float, default=None, help="stop after S seconds"
-    )
+    add_duration_option(parser)
 
 
 def run(args: argparse.Namespace) -> int:
