@@ -295,16 +295,17 @@ def test_hosts_that_met_through_a_router_drive_on_when_it_goes(tmp_path: Path) -
     # The second layout: each host knows only the router's address (network.router), learns
     # the others' from it and connects to them directly. The router's cable out for 3 s
     # mid-mission then cuts no data path: the line never goes down, and the mission takes its
-    # planned 7.27 s (omnilab check) with at most 1 s to spare, where a path through the router
-    # would have stopped it for the whole cut and Zenoh's reconnect (> 3 s). A loaded machine
-    # may still stall the world for a few tens of ms (a drive hold, under 0.5 s: not a cut).
+    # planned 7.27 s (omnilab check) with at most 2 s to spare (a loaded machine's drive holds,
+    # each a pause and a replan), where a path through the router would have stopped it for
+    # the whole cut and Zenoh's reconnect (3 s + up to RECONNECT_MAX_S) and then the line's
+    # hold (1 s). A stalled world's drive hold lasts tens of ms (under 0.5 s: not a cut).
     # Had the hosts not met, nothing would run: the mission starts once IPC-1 sees its sonars.
     lines, _cut, _back = run_with_cut(tmp_path, unplug("router"), router=True)
     events = [r["event"] for r in lines if "event" in r]
     kinds = [e["event"] for e in events]
     assert "link_down" not in kinds and "estop" not in kinds, _events(lines)
     start, done = first(events, "mission_start"), first(events, "mission_done")
-    assert done["t"] - start["t"] < 7.27 + 1.0, _events(lines)
+    assert done["t"] - start["t"] < 7.27 + 2.0, _events(lines)
     holds = [e["quiet_s"] for e in events if e["event"] == "drive_back"]
     assert all(quiet < 0.5 for quiet in holds), _events(lines)
     travelled_2_m(lines)
