@@ -8,7 +8,7 @@ but IPC-2 has nothing to do on most ticks, so the scheduler only wakes for what 
 next firing or window close, the next tick of bytes to pace, the heartbeat, the status, a
 received chunk (the receive interrupt rings it), and the link's housekeeping.
 
-Pings never block the tick: a group is fired with `session.get(..., handler=callback)`; the
+Pings never block the tick: a group is fired with a querier's `get(handler=callback)`; the
 callback (direct, on a Zenoh thread) only stores the reply's bytes for the ping being listened
 to. The sonar task decodes them when the window closes; a reply that comes later is thrown away.
 
@@ -55,11 +55,8 @@ class ZenohPinger:
     query goes through a querier declared once, not `session.get` with its key each time."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, timeout_s: float):
-        self.session = session
-        self.key = keys.sonar_ping
-        self.timeout_s = timeout_s
         self._querier = session.declare_querier(
-            self.key, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE
+            keys.sonar_ping, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE
         )
         self._lock = threading.Lock()
         self._awaited: int | None = None
