@@ -203,7 +203,6 @@ class MissionRunner:
         self._clear_since: float | None = None
         self._settle_since: float | None = None
         self._in_position_since: float | None = None
-        self._operator_hold = False
         self._cause_before_loss: PauseCause | None = None  # a pause the drive hold covered
         self._losses_seen = controller.drive_losses  # the executive's hold count, last step
         self._held = False  # this step: a drive hold is on, landing, or was since the last step
@@ -269,7 +268,6 @@ class MissionRunner:
 
     def pause(self, t_s: float) -> None:
         """Operator pause: brake to rest, wait for resume."""
-        self._operator_hold = True
         if self.phase is Phase.RUNNING and self._plan is not None:
             self._stop(t_s, PauseCause.OPERATOR)
         elif self.paused:
@@ -278,7 +276,6 @@ class MissionRunner:
 
     def resume(self, t_s: float) -> None:
         """Operator resume: leave any pause now (an obstacle still there stops it again)."""
-        self._operator_hold = False
         if self.phase is Phase.PAUSED:
             self._resume(t_s, "operator")
         elif self.phase is Phase.BRAKING:
@@ -396,7 +393,6 @@ class MissionRunner:
             # The robot description asks for a person after a drive loss: the operator's
             # `resume` carries on (and an obstacle still there stops it again).
             self._cause_before_loss = None
-            self._operator_hold = True
             self._change_cause(t_s, PauseCause.OPERATOR)
             return
         if self.cause is PauseCause.DRIVE_LOST and self._cause_before_loss is not None:
