@@ -54,12 +54,11 @@ class FilterStats:
     invalidations: int = 0
 
 
-def _filterpy() -> tuple[Any, Callable[..., Any]]:
-    """filterpy's KalmanFilter and the process noise for a step (the module docstring says why
-    late)."""
+def _kalman_filter() -> Any:
+    """filterpy's KalmanFilter class (the module docstring says why it is imported late)."""
     from filterpy.kalman import KalmanFilter
 
-    return KalmanFilter, _process_noise
+    return KalmanFilter
 
 
 @functools.lru_cache(maxsize=64)
@@ -81,8 +80,7 @@ class SonarTrack:
     def __init__(self, sensor: int, params: SonarFilter):
         self.sensor = sensor
         self.params = params
-        kalman_filter, self._process_noise = _filterpy()
-        self.kf = kalman_filter(dim_x=2, dim_z=1)
+        self.kf = _kalman_filter()(dim_x=2, dim_z=1)
         self.kf.H = np.array([[1.0, 0.0]])
         self._raw: deque[float] = deque(maxlen=params.median_window)
         self._active = False
@@ -138,7 +136,7 @@ class SonarTrack:
         dt = max(0.0, t - self._t)
         if dt > 0:
             self.kf.F = np.array([[1.0, dt], [0.0, 1.0]])
-            self.kf.Q = self._process_noise(dt, self.params.process_accel_std_m_s2**2)
+            self.kf.Q = _process_noise(dt, self.params.process_accel_std_m_s2**2)
             self.kf.predict()
         self._t = t
 
