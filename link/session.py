@@ -136,15 +136,22 @@ def open_session(
 ) -> zenoh.Session:
     """Open the Zenoh session of `process`. Close it with `session.close()` (or `with`)."""
     conf = zenoh_config(network, process, connect_to=connect_to)
+    return _open(
+        conf, f"Zenoh session for {process} on {network.endpoints.get(process)!r}", "network"
+    )
+
+
+def open_router(network: Network) -> zenoh.Session:
+    """Open the router-mode session of `omnilab router` on `network.router`."""
+    return _open(router_config(network), f"Zenoh router on {network.router!r}", "network.router")
+
+
+def _open(conf: zenoh.Config, what: str, source: str) -> zenoh.Session:
     with _open_lock:
         try:
             return zenoh.open(conf)
         except zenoh.ZError as exc:
-            where = network.endpoints.get(process)
-            raise ConfigError(
-                f"cannot open Zenoh session for {process} on {where!r}: {exc}",
-                source="network",
-            ) from None
+            raise ConfigError(f"cannot open {what}: {exc}", source=source) from None
 
 
 def close_all(declared: list[Any], session: zenoh.Session | None) -> None:

@@ -32,25 +32,21 @@ def test_hosts_meet_at_the_router_then_talk_directly(net_overrides: list[str]) -
     # The router layout (docs/LABNET.md): each host is told only the router's address, learns
     # the other's from it and connects to it directly; so with the router closed the data
     # still flows, and each host has the other among its peers (a router is not a peer).
-    import zenoh
-
-    from link.session import router_config
+    from link.session import open_router
 
     robot = load_robot(None, [*net_overrides, f'network.router="tcp/127.0.0.1:{free_port()}"'])
     conf = zenoh_config(robot.network, "ipc1")
     assert json.loads(conf.get_json("connect/endpoints")) == [robot.network.router]
     assert json.loads(conf.get_json("listen/endpoints")) == [robot.network.ipc1]
     got: list[bytes] = []
-    router = zenoh.open(router_config(robot.network))
+    router = open_router(robot.network)
     with open_session(robot.network, "ipc1") as a, open_session(robot.network, "ipc2") as b:
         sub = a.declare_subscriber(
             "omnilab/router-test", lambda s: got.append(s.payload.to_bytes())
         )
         assert wait_for(lambda: str(b.info.zid()) in map(str, a.info.peers_zid()), 5.0)
         router.close()
-        assert not list(a.info.routers_zid()) or wait_for(
-            lambda: not list(a.info.routers_zid()), 5.0
-        )
+        assert wait_for(lambda: not list(a.info.routers_zid()), 5.0)  # the router is gone
 
         def delivered() -> bool:
             b.put("omnilab/router-test", b"direct")

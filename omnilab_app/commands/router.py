@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from omnilab.errors import ConfigError
 from omnilab.robot import load_robot
 from omnilab_app.cli import add_duration_option, add_robot_options
 
@@ -22,20 +21,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import zenoh
-
-    from link.session import router_config
+    from link.session import open_router
     from omnilab.runtime import wait_for_stop
 
     robot = load_robot(args.robot, args.overrides)
-    conf = router_config(robot.network)
-    try:
-        session = zenoh.open(conf)
-    except zenoh.ZError as exc:
-        raise ConfigError(
-            f"cannot open the Zenoh router on {robot.network.router!r}: {exc}",
-            source="network.router",
-        ) from None
+    session = open_router(robot.network)
     print(f"router for robot {robot.network.robot_id} on {robot.network.router}", flush=True)
     try:
         wait_for_stop(args.duration)
