@@ -110,27 +110,31 @@ def _flood(system: _System, seconds: float, seed: int = 1) -> dict[str, Any]:
     rng = random.Random(seed)
     session, keys = system.session, system.keys
     lock = threading.Lock()
-    counts = {"cmd_sent": 0, "cmd_answered": 0, "cmd_refused_with_reason": 0, "cmd_ok": 0}
-    counts.update({"edit_sent": 0, "edit_answered": 0, "edit_refused": 0, "faults_put": 0})
+    counts = dict.fromkeys(
+        [f"{kind}_{what}" for kind in ("cmd", "edit") for what in ("sent", "answered", "ok")]
+        + ["cmd_refused_with_reason", "edit_refused", "faults_put"],
+        0,
+    )
 
-    def on_cmd(reply: Any) -> None:
-        if reply.ok is None:
-            return
-        answer = json.loads(reply.ok.payload.to_bytes())
-        with lock:
-            counts["cmd_answered"] += 1
-            if answer.get("ok"):
-                counts["cmd_ok"] += 1
-            elif answer.get("reason"):
-                counts["cmd_refused_with_reason"] += 1
+    def on_reply(kind: str) -> Any:
+        """Counts `kind`'s answers: ok, or refused (the command's refusals with a reason)."""
 
-    def on_edit(reply: Any) -> None:
-        if reply.ok is None:
-            return
-        answer = json.loads(reply.ok.payload.to_bytes())
-        with lock:
-            counts["edit_answered"] += 1
-            counts["edit_refused"] += 0 if answer.get("ok") else 1
+        def count(reply: Any) -> None:
+            if reply.ok is None:
+                return
+            answer = json.loads(reply.ok.payload.to_bytes())
+            with lock:
+                counts[f"{kind}_answered"] += 1
+                if answer.get("ok"):
+                    counts[f"{kind}_ok"] += 1
+                elif kind == "edit":
+                    counts["edit_refused"] += 1
+                elif answer.get("reason"):
+                    counts["cmd_refused_with_reason"] += 1
+
+        return count
+
+    on_cmd, on_edit = on_reply("cmd"), on_reply("edit")
 
     result: dict[str, Any] = {}
     measuring = threading.Thread(target=lambda: result.update(_window(system, seconds)))
