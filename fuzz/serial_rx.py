@@ -19,6 +19,7 @@ tests/test_fuzz_corpus.py on every `make test`.
 from __future__ import annotations
 
 import binascii
+import functools
 
 from cobs import cobs
 
@@ -28,13 +29,11 @@ from link.line import memory_line
 from omnilab.robot import Robot, load_robot
 from omnilab.runtime import Scheduler, VirtualClock
 
-_ROBOT: list[Robot] = []
 
-
+@functools.cache
 def _robot() -> Robot:
-    if not _ROBOT:
-        _ROBOT.append(load_robot())
-    return _ROBOT[0]
+    """The default robot, loaded once for all inputs."""
+    return load_robot()
 
 
 def tail(seq: int) -> bytes:
