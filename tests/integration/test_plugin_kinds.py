@@ -75,11 +75,15 @@ def test_a_plugin_task_of_every_kind_works_on_the_real_processes(
     )
     # The crawl setting capped the first hop's speed: its task took the crawl trapezoid (2.2 s)
     # plus the in-position hold (overload.time_s + a period), against 1.27 s at the default.
+    # At least that (0.1 s for the report's timing), and at most 0.3 s more: the real loops
+    # may settle later on a loaded machine or hold on a stalled world (CI saw +0.13 s once),
+    # still far from the default's 0.93 s less.
     start = stack.find("task_start", task_index=2)
     done = stack.find("task_done", task_index=2)
     assert start is not None and done is not None
     hold_s = stack.robot.overload.time_s + stack.robot.rates.kinematics_period_s
-    assert done["t"] - start["t"] == pytest.approx(plugin_kinds.CRAWL_HOP_S + hold_s, abs=0.1)
+    planned_s = plugin_kinds.CRAWL_HOP_S + hold_s
+    assert planned_s - 0.1 <= done["t"] - start["t"] <= planned_s + 0.3, (start, done)
     # The record action wrote the file next to the task file; `record stop` closed it.
     recording = tmp_path / "kinds.mcap"
     assert stack.wait_event("task_done", 5.0, task_index=7)
