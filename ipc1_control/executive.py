@@ -567,13 +567,21 @@ class Controller:
 
     # -- report (paper g) -----------------------------------------------------------------------
     def report_task(self, tick: Tick) -> None:
-        """Build the status report and hand it (JSON-ready) to the publisher and recorder."""
+        """Take the status report's snapshot in the tick; turning it into JSON for the
+        publisher and the recorder is posted off the tick (`Scheduler.offload`)."""
         self._refresh_link_stats()
-        report = self.snapshot(tick.t).to_dict()
+        snapshot = self.snapshot(tick.t)
+        if self.scheduler is None:
+            self._send_report(snapshot)
+        else:
+            self.scheduler.offload.post("report", lambda: self._send_report(snapshot))
+
+    def _send_report(self, snapshot: Ipc1Report) -> None:
+        report = snapshot.to_dict()
         self.last_report = report
         self.publish_status(report)
         if self.recorder is not None and self.recorder.active:
-            self.recorder.write("report", tick.t, report)
+            self.recorder.write("report", snapshot.t, report)
 
     def snapshot(self, t_s: float) -> Ipc1Report:
         """The report: mode, task, pose, velocities, wheels, sonar, link, executive timing."""

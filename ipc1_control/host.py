@@ -220,7 +220,8 @@ def run_ipc1(
         closers.append(session.declare_queryable(keys.ipc1_cmd, on_cmd))
 
         def link_stats(_tick: Tick) -> None:
-            link.publish()
+            data = link.snapshot()
+            sched.offload.post("link-stats", lambda: link.send(data))
 
         sched.add_periodic(
             "link-stats", robot.rates.report_period_s, link_stats, priority=9, offset_ticks=1
@@ -238,7 +239,7 @@ def run_ipc1(
         from missions import parse_mission
 
         parse_mission("", "<warm-up>", robot)
-        sched.run(duration_s=duration_s, realtime_priority=REALTIME_PRIORITY)
+        sched.run(duration_s=duration_s, realtime_priority=REALTIME_PRIORITY, offload_thread=True)
         final = {
             **sched.stats.summary(),
             "drive_states": controller.drive_states,

@@ -201,12 +201,17 @@ def run_ipc2(
         closers.append(status_pub)
 
         def status_task(tick: Tick) -> None:
-            status_pub.put(json.dumps(status(tick.t)).encode())
+            data = status(tick.t)  # in the tick: one consistent state; the JSON off it
+            sched.offload.post("status", lambda: send_status(data))
+
+        def send_status(data: dict[str, Any]) -> None:
+            link.send(data["link"])
+            status_pub.put(json.dumps(data).encode())
 
         def status(t: float) -> dict[str, Any]:
             data = core.status(t)
             data["world"] = pinger.counters()
-            data["link"] = link.publish()
+            data["link"] = link.snapshot()
             data["scheduler"] = {**sched.stats.summary(), "tasks": sched.task_stats()}
             return data
 
@@ -216,7 +221,7 @@ def run_ipc2(
             f"{core.n} transducers, groups {[list(g) for g in core.schedule.groups]}, "
             f"window {core.schedule.listen_window_s * 1e3:.2f} ms, scans per {core.scan_mode}"
         )
-        sched.run(duration_s=duration_s, realtime_priority=REALTIME_PRIORITY)
+        sched.run(duration_s=duration_s, realtime_priority=REALTIME_PRIORITY, offload_thread=True)
         final = status(clock.now())
         say(
             "stopped: "

@@ -106,12 +106,21 @@ class LinkControl:
     def _on_query(self, query: zenoh.Query) -> None:
         query.reply(self._stats_key, self._snapshot)
 
-    def publish(self) -> dict[str, Any]:
-        """Refresh the snapshot (and publish it); call from a scheduler task, e.g. the report."""
+    def snapshot(self) -> dict[str, Any]:
+        """The endpoint's statistics now, as plain data: take it in the endpoint's tick."""
         data = self.endpoint.stats.to_dict()
         data["faults_rejected"] = self.rejected
+        return data
+
+    def send(self, data: dict[str, Any]) -> None:
+        """Answer queries with `data` from now on and publish it (may run off the tick)."""
         self._snapshot = json.dumps(data).encode()
         self._pub.put(self._snapshot)
+
+    def publish(self) -> dict[str, Any]:
+        """`snapshot` and `send` at once; returns the snapshot."""
+        data = self.snapshot()
+        self.send(data)
         return data
 
     def close(self) -> None:

@@ -13,6 +13,7 @@ as fast as the CPU allows): on the virtual clock `step()` never waits.
 from __future__ import annotations
 
 import bisect
+import collections
 import contextlib
 import gc
 import math
@@ -148,6 +149,96 @@ class _Task:
     runs: int = 0
     errors: int = 0
     worst_s: float = 0.0
+    last_s: float = 0.0  # its wall time in the tick it last ran in
+    last_tick: int = -1  # that tick's index
+
+
+class Offload:
+    """Work a task hands out of its tick, run in order on one worker thread of normal priority.
+
+    The 5 Hz reports are the hosts' rarest and largest work: on a VM whose idle vCPU halts, code
+    that ran 200 ms ago runs from cold caches, several times its warm cost (docs/ARCHITECTURE.md,
+    budget), and one report inside a tick made it overrun. A task keeps in its tick what must
+    see one consistent state (the snapshot of the bases) and posts the rest (turning frozen
+    records into JSON, publishing, recording) here. What is posted must only read what it is
+    given. Until `start` (a virtual run, a test stepping the scheduler) `post` runs the work at
+    once, in the tick, so a virtual run's bytes do not depend on a thread. The queue is bounded:
+    a report that finds it full is dropped and counted, never waited for.
+    """
+
+    def __init__(
+        self,
+        *,
+        max_queue: int = 16,
+        on_error: Callable[[str, BaseException], None] | None = None,
+        timer: Callable[[], float] = time.perf_counter,
+    ):
+        self.max_queue = max_queue
+        self.on_error = on_error
+        self._timer = timer
+        self._queue: collections.deque[tuple[str, Callable[[], None]]] = collections.deque()
+        self._ring = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._closing = False
+        self.task = _Task(name="offload", fn=lambda _tick: None, priority=0)  # its counters
+        self.dropped = 0
+
+    @property
+    def threaded(self) -> bool:
+        return self._thread is not None
+
+    def post(self, name: str, work: Callable[[], None]) -> None:
+        """Run `work()` off the tick (at once before `start`); `name` says whose it is."""
+        if self._thread is None:
+            self._run(name, work)
+        elif len(self._queue) >= self.max_queue:
+            self.dropped += 1
+        else:
+            self._queue.append((name, work))
+            self._ring.set()
+
+    def _run(self, name: str, work: Callable[[], None]) -> None:
+        task = self.task
+        started = self._timer()
+        try:
+            work()
+        except Exception as exc:  # a report that fails must not take its host down
+            task.errors += 1
+            if self.on_error is not None:
+                self.on_error(name, exc)
+        task.runs += 1
+        spent = self._timer() - started
+        if spent > task.worst_s:
+            task.worst_s = spent
+
+    def _serve(self) -> None:
+        queue, ring = self._queue, self._ring
+        while True:
+            ring.wait()
+            ring.clear()
+            while queue:
+                self._run(*queue.popleft())
+            if self._closing:
+                return
+
+    def start(self) -> None:
+        """Serve posts on a worker thread from now on (a real process, around `Scheduler.run`)."""
+        if self._thread is None:
+            self._closing = False
+            self._thread = threading.Thread(target=self._serve, name="offload", daemon=True)
+            self._thread.start()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Serve what is queued, end the worker, and run posts at once again."""
+        thread = self._thread
+        if thread is None:
+            return
+        self._closing = True
+        self._ring.set()
+        thread.join(timeout_s)
+        self._thread = None
+        while self._queue:  # the worker did not finish in time: run the rest here
+            self._run(*self._queue.popleft())
 
 
 # Upper edges of the lateness histogram's buckets [us]; the last bucket holds the rest. The
@@ -245,6 +336,9 @@ class TickStats:
     resyncs: int = 0  # times the schedule fell so far behind it restarted from now
     skipped_ticks: int = 0  # ticks never run because of a resync (counted in overruns too)
     task_errors: int = 0
+    # Each overrun blamed on what took most of its tick: the longest task, or "wake" when the
+    # tick started later than any task in it ran (the machine, not the host's own work).
+    overrun_blame: dict[str, int] = field(default_factory=dict)
     late_max_s_total: float = 0.0
     realtime: str = "not asked"  # how the tick thread is scheduled (Scheduler.run)
     gc: GcWatch | None = None  # a real-time run's collector counters (the process's own)
@@ -268,6 +362,7 @@ class TickStats:
             "realtime": self.realtime,
             **(self.gc.summary() if self.gc is not None else {}),
             "skipped_ticks": self.skipped_ticks,
+            "overrun_blame": dict(self.overrun_blame),
             "late_max_s_total": self.late_max_s_total,
             "late_hist_edges_us": list(LATE_EDGES_US),
             "late_hist": list(self.late_hist),
@@ -338,6 +433,8 @@ class Scheduler:
         # A plain flag, not an Event: `stop` is called from signal handlers (see there).
         self._stop_asked = False
         self._run_thread: int | None = None  # threading.get_ident() of the thread in run()
+        self._last_done = -math.inf  # when the last tick's tasks ended (overrun blame)
+        self.offload = Offload(on_error=on_error, timer=timer)  # a thread: run(offload_thread=)
 
     # -- registration -------------------------------------------------------------------------
     def add_periodic(
@@ -383,9 +480,16 @@ class Scheduler:
         return self._tick
 
     def task_stats(self) -> dict[str, dict[str, float]]:
-        return {
-            t.name: {"runs": t.runs, "errors": t.errors, "worst_s": t.worst_s} for t in self._tasks
+        """Each task's runs, errors and worst wall time, and the offload worker's, if it ran."""
+        tasks = list(self._tasks)
+        if self.offload.task.runs or self.offload.threaded:
+            tasks.append(self.offload.task)
+        out: dict[str, dict[str, float]] = {
+            t.name: {"runs": t.runs, "errors": t.errors, "worst_s": t.worst_s} for t in tasks
         }
+        if "offload" in out:
+            out["offload"]["dropped"] = self.offload.dropped
+        return out
 
     # -- running ------------------------------------------------------------------------------
     def deadline(self, index: int) -> float:
@@ -421,9 +525,21 @@ class Scheduler:
                     self.on_error(task.name, exc)
             task.runs += 1
             spent = timer() - started
+            task.last_s = spent
+            task.last_tick = index
             if spent > task.worst_s:
                 task.worst_s = spent
         self._tick = index + 1
+
+    def _blame(self, index: int, lateness: float, *, catching_up: bool) -> None:
+        """Count an overrun against the longest task of tick `index`, or its late start: the
+        previous tick's overrun ("catch-up") or the wake itself ("wake")."""
+        culprit, longest = ("catch-up" if catching_up else "wake"), lateness
+        for task in self._tasks:
+            if task.last_tick == index and task.last_s > longest:
+                culprit, longest = task.name, task.last_s
+        blame = self.stats.overrun_blame
+        blame[culprit] = blame.get(culprit, 0) + 1
 
     def _next_index(self, index: int) -> int:
         """Sparse: the first tick from `index` on at which some task is due (events aside)."""
@@ -487,6 +603,7 @@ class Scheduler:
         self.stats.record(lateness, done - woke)
         if done > deadline + self.tick_s:
             self.stats.overruns += 1
+            self._blame(index, lateness, catching_up=self._last_done > deadline)
             behind = int((done - deadline) / self.tick_s)
             if behind > self.max_catchup_ticks:
                 # Too far behind to catch up: restart the time line from now, keep tick indices.
@@ -495,6 +612,7 @@ class Scheduler:
                 self.stats.resyncs += 1
                 self.stats.skipped_ticks += behind
                 self.stats.overruns += behind
+        self._last_done = done
 
     def run(
         self,
@@ -503,14 +621,19 @@ class Scheduler:
         until: Callable[[], bool] | None = None,
         max_ticks: int | None = None,
         realtime_priority: int | None = None,
+        offload_thread: bool = False,
     ) -> None:
         """Step until stopped, `duration_s` of clock time passed, `until()` or `max_ticks`.
 
         With `realtime_priority` the calling thread (the tick thread, and only it) asks for
-        SCHED_FIFO for the run (`realtime_thread`) and gives it back at the end.
+        SCHED_FIFO for the run (`realtime_thread`) and gives it back at the end. With
+        `offload_thread` what tasks post to `offload` runs on its worker thread (started before
+        the tick thread takes real-time priority, so it never has it) until the run ends.
         """
         restore = None
         self._run_thread = threading.get_ident()
+        if offload_thread:
+            self.offload.start()
         if realtime_priority is not None:
             freeze_heap()
             self.stats.gc = GC_WATCH
@@ -532,6 +655,7 @@ class Scheduler:
         finally:
             if restore is not None:
                 restore()
+            self.offload.stop()
 
     def stop(self) -> None:
         """Ask `run` to return after the current tick: safe from any thread and from a signal

@@ -450,17 +450,14 @@ def run_world(
             truth_pub.put(core.truth_payload())
 
         def sim_status(_tick: Tick) -> None:
-            status_pub.put(
-                json.dumps(
-                    {
-                        "t": core.plant.t,
-                        "scheduler": sched.stats.summary(),
-                        "counters": vars(core.counters),
-                        "drive_bus": drive.name,
-                        "drive_torn_reads": drive.torn_reads,
-                    }
-                )
-            )
+            data = {
+                "t": core.plant.t,
+                "scheduler": sched.stats.summary(),
+                "counters": dict(vars(core.counters)),
+                "drive_bus": drive.name,
+                "drive_torn_reads": drive.torn_reads,
+            }
+            sched.offload.post("sim-status", lambda: status_pub.put(json.dumps(data)))
 
         def status(_tick: Tick) -> None:
             s = sched.stats.summary()
@@ -479,7 +476,7 @@ def run_world(
             f"on {robot.network.world}, {1 / robot.rates.physics_period_s:.0f} Hz, "
             f"{core.plant.substeps} substeps, drive bus {drive.name}"
         )
-        sched.run(duration_s=duration_s, realtime_priority=REALTIME_PRIORITY)
+        sched.run(duration_s=duration_s, realtime_priority=REALTIME_PRIORITY, offload_thread=True)
         stats: dict[str, Any] = {
             "world_time_s": core.plant.t,
             **sched.stats.summary(),

@@ -149,6 +149,74 @@ def test_overruns_are_counted_when_work_exceeds_the_tick():
     assert sched.stats.resyncs == 0
 
 
+def test_each_overrun_is_blamed_on_its_longest_task_or_its_late_start():
+    clock = VirtualClock()
+    sched = Scheduler(clock, 0.001, timer=clock.now)  # task costs on the virtual clock
+    # Tick 3: "slow" takes 2.5 ticks, "quick" 0.1. Tick 7 starts 1.2 ms late (a late wake: what
+    # a stolen vCPU does), then runs 0.1 ms of "quick".
+    sched.add_periodic(
+        "slow", 0.001, lambda t: clock.advance(0.0025) if t.index == 3 else None, priority=1
+    )
+    sched.add_periodic(
+        "quick", 0.001, lambda t: clock.advance(0.0001) if t.index in (3, 7) else None, priority=2
+    )
+    sched.run(max_ticks=7)
+    clock.advance(0.0022)  # from tick 6's deadline (6 ms) to 8.2 ms: 1.2 ms past tick 7's
+    sched.step()
+    # Tick 3 ends at 3 + 2.5 + 0.1 = 5.6 ms, after tick 4's deadline: the slow task's. Tick 4
+    # starts at 5.6 ms because tick 3 ran into it, and ends after 5 ms: a catch-up. Tick 5 ends
+    # at 5.6 < 6 ms. Tick 7 starts 8.2 - 7 = 1.2 ms late, longer than its 0.1 ms "quick", and
+    # the tick before it ended on time: the wake's.
+    assert sched.stats.overruns == 3
+    assert sched.stats.overrun_blame == {"slow": 1, "catch-up": 1, "wake": 1}
+    assert sched.stats.summary()["overrun_blame"] == {"slow": 1, "catch-up": 1, "wake": 1}
+
+
+def test_offload_runs_at_once_until_started_then_in_order_on_its_thread():
+    sched = Scheduler(WallClock(), 0.001)
+    ran: list[tuple[str, str]] = []
+
+    def work(tag: str) -> None:
+        ran.append((tag, threading.current_thread().name))
+
+    sched.offload.post("report", lambda: work("before"))
+    assert ran == [("before", threading.current_thread().name)]  # inline: the tick's thread
+    sched.add_periodic(
+        "post", 0.001, lambda t: sched.offload.post("r", lambda: work(str(t.index))), priority=1
+    )
+    sched.run(max_ticks=20, offload_thread=True)
+    # run() ends by serving what was queued: every tick's post ran, in order, on the worker.
+    assert [tag for tag, _ in ran[1:]] == [str(i) for i in range(20)]
+    assert {thread for _, thread in ran[1:]} == {"offload"}
+    assert not sched.offload.threaded  # after the run: inline again
+    stats = sched.task_stats()["offload"]
+    assert stats["runs"] == 21 and stats["errors"] == 0 and stats["dropped"] == 0
+
+
+def test_offload_queue_is_bounded_and_a_failing_post_is_counted():
+    errors: list[str] = []
+    sched = Scheduler(WallClock(), 0.001, on_error=lambda name, exc: errors.append(name))
+    gate = threading.Event()
+    sched.offload.max_queue = 3
+    sched.offload.start()
+    try:
+        sched.offload.post("block", lambda: gate.wait(5.0))  # holds the worker
+        deadline = time.monotonic() + 5.0
+        while sched.offload._queue and time.monotonic() < deadline:
+            time.sleep(0.001)  # until the worker took it
+        for _ in range(5):  # 3 fit in the queue, 2 are dropped, never waited for
+            sched.offload.post("report", lambda: None)
+        sched.offload.post("bad", lambda: 1 / 0)  # full too: dropped
+        assert sched.offload.dropped == 3
+        gate.set()
+    finally:
+        sched.offload.stop()
+    sched.offload.post("bad", lambda: 1 / 0)  # inline now: counted, reported, not raised
+    assert errors == ["bad"]
+    stats = sched.task_stats()["offload"]
+    assert stats["runs"] == 5 and stats["errors"] == 1 and stats["dropped"] == 3
+
+
 def test_far_behind_schedule_resyncs_instead_of_bursting():
     clock = VirtualClock()
     sched = Scheduler(clock, 0.001, max_catchup_ticks=20)
