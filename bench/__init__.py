@@ -9,11 +9,13 @@ Benchmarks are not tests: nothing here asserts a machine-dependent time.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import platform as _platform  # (bench.platform, a submodule, would shadow the name)
+import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -53,3 +55,26 @@ def bench_main(run: Callable[[bool], dict[str, Any]], name: str) -> None:
     if args.json:
         Path(args.json).write_text(text + "\n")
     sys.exit(0)
+
+
+@contextlib.contextmanager
+def busy_processes(n: int) -> Iterator[list[int]]:
+    """`n` CPU-bound processes (`while True: pass`), killed by pid on the way out, always."""
+    procs: list[subprocess.Popen[bytes]] = []
+    try:
+        for _ in range(n):
+            procs.append(
+                subprocess.Popen(
+                    [sys.executable, "-c", "while True: pass"],
+                    stdin=subprocess.DEVNULL,
+                    start_new_session=True,
+                )
+            )
+        yield [p.pid for p in procs]
+    finally:
+        for p in procs:
+            with contextlib.suppress(ProcessLookupError):
+                p.kill()
+        for p in procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(timeout=5.0)

@@ -36,12 +36,13 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bench import machine
+from bench import busy_processes, machine
+from bench.floor import FloorProbe
 from bench.system import figure
 
 REPO = Path(__file__).resolve().parent.parent
@@ -255,6 +256,10 @@ def window_lateness(
     }
     if "realtime" in end:  # how the host's tick thread is scheduled (Scheduler.run)
         out["realtime"] = end["realtime"]
+    if "overrun_blame" in end:  # what took most of each overrunning tick (TickStats)
+        b0, b1 = start.get("overrun_blame", {}), end["overrun_blame"]
+        blame = {k: int(v) - int(b0.get(k, 0)) for k, v in b1.items()}
+        out["overrun_blame"] = {k: v for k, v in sorted(blame.items(), key=lambda kv: -kv[1]) if v}
     if elapsed_s and elapsed_s > 0:
         out["ticks_per_expected"] = ticks / (elapsed_s / period_s)
     if task is not None:
@@ -311,29 +316,6 @@ def _window_max(
 
 
 # -- busy neighbours ----------------------------------------------------------------------------
-@contextlib.contextmanager
-def busy_processes(n: int) -> Iterator[list[int]]:
-    """`n` CPU-bound processes (`while True: pass`), killed by pid on the way out, always."""
-    procs: list[subprocess.Popen[bytes]] = []
-    try:
-        for _ in range(n):
-            procs.append(
-                subprocess.Popen(
-                    [sys.executable, "-c", "while True: pass"],
-                    stdin=subprocess.DEVNULL,
-                    start_new_session=True,
-                )
-            )
-        yield [p.pid for p in procs]
-    finally:
-        for p in procs:
-            with contextlib.suppress(ProcessLookupError):
-                p.kill()
-        for p in procs:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.wait(timeout=5.0)
-
-
 # -- the live platform --------------------------------------------------------------------------
 class _Monitor:
     """The hosts' reports and IPC-1's events, with the time each arrived here."""
@@ -640,6 +622,7 @@ def _measure(platform: _Platform, phase: str, busy: int, window_s: float) -> dic
             extra.update({f"busy{i + 1}": pid for i, pid in enumerate(busy_pids)})
             everyone = {**procs, **{k: v for k, v in extra.items() if v}}
             load0 = os.getloadavg()
+            probe = FloorProbe(window_s)  # the machine's own floor, in the same window
             t0 = time.monotonic()
             cpu0 = {name: read_threads(pid) for name, pid in everyone.items()}
             machine0 = read_machine()
@@ -651,6 +634,7 @@ def _measure(platform: _Platform, phase: str, busy: int, window_s: float) -> dic
             snap1 = {h: mon.next_report(h, t1, REPORT_WAIT_S) for h in HOSTS}
             t_end = time.monotonic()
             load1 = os.getloadavg()
+            out["floor"] = probe.result(timeout_s=REPORT_WAIT_S)
         finally:
             driver.stop()
     elapsed = t1 - t0
@@ -837,6 +821,14 @@ def _figures(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
                         f"Zenoh threads {c['zenoh_threads_cores']:.3f}, "
                         f"other threads {c['other_threads_cores'] - c['zenoh_threads_cores']:.3f}",
                     )
+            fl = ph.get("floor", {})
+            if "late_us" in fl:
+                f[f"{pre}: floor tick p99"] = figure(
+                    fl["late_us"]["p99"], "us", None, "an empty 1 kHz FIFO tick beside the hosts"
+                )
+                f[f"{pre}: floor overruns"] = figure(
+                    fl["overrun_rate"] * 100, "%", None, "the same empty tick, the same window"
+                )
             for host, t in ph["ticks"].items():
                 if "missing" in t:
                     f[f"{pre}: {host} tick p99"] = figure(None, "us", None, t["missing"])

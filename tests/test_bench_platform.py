@@ -223,6 +223,16 @@ def test_quick_hosts_only_run_returns_figures_for_the_three_hosts() -> None:
     assert ph["ticks"]["ipc1"]["servo_runs"] > 0
     assert ph["safety"]["estop_events"] == 0
     assert "hosts idle busy0: CPU platform" in r["figures"]
+    # the machine's floor was measured in the same window, beside the hosts: a 3 s window at
+    # 1 ms is 3000 ticks due, each run or given up by a resync
+    floor = ph["floor"]
+    assert floor["ticks"] + floor["skipped_ticks"] == 3000, floor
+    assert floor["late_us"]["p50"] <= floor["late_us"]["p99"] <= floor["late_us"]["max"]
+    assert "hosts idle busy0: floor tick p99" in r["figures"]
+    # every overrun of a host is blamed on something, and the blames add up to the overruns
+    for host in ("world", "ipc2", "ipc1"):
+        t = ph["ticks"][host]
+        assert sum(t["overrun_blame"].values()) == t["overruns"] - t["skipped_ticks"], t
     # every process of this run is gone
     assert not any(running(pid) for pid in v["pids"].values()), v["pids"]
 

@@ -1,0 +1,199 @@
+"""The machine's floor under every host's tick figures: how late an empty tick wakes, and what a
+sleep costs the work after it.
+
+- **Empty tick** (`lateness`): the runtime's own `Scheduler` on the `WallClock`, its thread at
+  SCHED_FIFO as the hosts ask for, one task that only notes the time, 1 kHz, quiet and beside
+  one CPU-bound process. No host's tick starts earlier than this, so a host's p99 is judged
+  next to this p99, and the issue's 100 us target next to it too.
+- **Cold work** (`cold`): one piece of a host's real work, IPC-1's 5 Hz report (snapshot,
+  `to_dict`, JSON) of a warmed-up virtual run, timed in CPU time (`time.thread_time`) back to
+  back and after sleeping 1, 5, 30 and 200 ms. A sleeping vCPU of a VM halts (with the
+  guest's halt polling off, `guest_halt_poll_ns=0` here, it halts at once), and what ran on the
+  core meanwhile evicts the thread's caches: rare work costs a multiple of its warm price, so
+  warm benchmark loops (bench.ipc1_tick) underrate what a 5 Hz task costs in its tick.
+
+The machine's cpuidle driver and halt-polling settings are reported beside the figures. The
+machine's noise comes in bursts of seconds: a floor measured in another window says little
+about this one, so `FloorProbe` runs the empty tick in a process of its own beside whatever a
+benchmark measures (bench.platform does, in every window), and `python -m bench.floor --probe
+SECONDS` prints that process's figures.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench import bench_main, busy_processes, percentiles
+from bench.system import figure
+from omnilab.runtime import Scheduler, Tick, WallClock, enter_realtime
+
+TICK_S = 0.001
+PRIORITY = 50  # the servo's and the world's (ipc1_control.host, sim.process)
+# Beside the hosts, above them: the floor is what the machine gives its most urgent thread, not
+# what is left when three hosts' ticks of equal priority (FIFO: none preempts another) and their
+# catch-ups hold both cores. It takes ~10 us a tick from whichever host it lands beside.
+PROBE_PRIORITY = 60
+COLD_GAPS_S = (0.0, 0.001, 0.005, 0.03, 0.2)
+
+
+def empty_tick(duration_s: float, priority: int = PRIORITY) -> dict[str, Any]:
+    """Lateness of a 1 kHz scheduler whose one task does nothing but note when it ran [us]."""
+    sched = Scheduler(WallClock(), TICK_S)
+    n = round(duration_s / TICK_S)
+    late = np.zeros(n)
+    ran = [0]
+    now = time.monotonic
+
+    def note(tick: Tick) -> None:
+        i = ran[0]
+        if i < n:
+            late[i] = now() - tick.t
+            ran[0] = i + 1
+
+    sched.add_periodic("note", TICK_S, note, priority=0)
+    sched.run(duration_s=duration_s, realtime_priority=priority)
+    a = late[: ran[0]] * 1e6
+    s = sched.stats
+    return {
+        "realtime": s.realtime,
+        "ticks": s.ticks,
+        "late_us": {**percentiles(a), "p99_9": float(np.percentile(a, 99.9)) if a.size else None},
+        "skipped_ticks": s.skipped_ticks,
+        "overruns": s.overruns,
+        "overrun_rate": s.overruns / max(1, s.ticks + s.skipped_ticks),
+    }
+
+
+class FloorProbe:
+    """The empty tick in a process of its own for `duration_s`, started now; `result()` waits
+    for its figures (a dict with "error" if it failed), and the process is always reaped."""
+
+    def __init__(self, duration_s: float):
+        self.duration_s = duration_s
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "bench.floor", "--probe", str(duration_s)],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            start_new_session=True,
+        )
+
+    def result(self, timeout_s: float = 5.0) -> dict[str, Any]:
+        try:
+            out, err = self._proc.communicate(timeout=self.duration_s + timeout_s)
+        except subprocess.TimeoutExpired:
+            self.close()
+            return {
+                "error": f"the floor probe did not finish within {self.duration_s + timeout_s:g} s"
+            }
+        if self._proc.returncode != 0:
+            tail = err.decode(errors="replace").strip().splitlines()[-1:] or [""]
+            return {"error": f"the floor probe exited {self._proc.returncode}: {tail[0]}"}
+        data: dict[str, Any] = json.loads(out)
+        return data
+
+    def close(self) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            self._proc.kill()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self._proc.communicate(timeout=5.0)
+
+
+def cold_work(repeats: int) -> dict[str, Any]:
+    """CPU time of IPC-1's report after each gap of sleep, next to back to back [us]."""
+    from omnilab.robot import load_robot
+    from omnilab_app.virtual import VirtualRun
+    from sim.worldfile import load_world
+
+    run = VirtualRun(load_robot(None, []), load_world(None), seed=1)
+    for _ in range(2000):
+        run.step()
+    controller, t_s = run.controller, run.clock.now()
+
+    def report() -> None:
+        json.dumps(controller.snapshot(t_s).to_dict())
+
+    restore, realtime = enter_realtime(PRIORITY)  # no preemption inside a timed report
+    try:
+        out: dict[str, Any] = {
+            "realtime": realtime,
+            "work": "IPC-1 report: snapshot, to_dict, JSON",
+        }
+        for gap_s in COLD_GAPS_S:
+            report()
+            cpu = []
+            for _ in range(repeats):
+                if gap_s:
+                    time.sleep(gap_s)
+                c0 = time.thread_time()
+                report()
+                cpu.append(time.thread_time() - c0)
+            out[f"after_{gap_s * 1e3:g}_ms_us"] = percentiles(np.array(cpu) * 1e6)
+    finally:
+        restore()
+    warm = out["after_0_ms_us"]["p50"]
+    out["cold_factor_200ms"] = out["after_200_ms_us"]["p50"] / warm if warm else None
+    return out
+
+
+def _read(path: str) -> str | None:
+    try:
+        return Path(path).read_text().strip()
+    except OSError:
+        return None
+
+
+def idle_settings() -> dict[str, Any]:
+    """What decides how a sleeping vCPU wakes: the cpuidle driver and guest halt polling."""
+    cmdline = _read("/proc/cmdline") or ""
+    return {
+        "cpuidle_driver": _read("/sys/devices/system/cpu/cpuidle/current_driver"),
+        "cpuidle_governor": _read("/sys/devices/system/cpu/cpuidle/current_governor_ro"),
+        "guest_halt_poll_ns": _read("/sys/module/haltpoll/parameters/guest_halt_poll_ns"),
+        "kernel_cmdline_idle": [w for w in cmdline.split() if "halt" in w or "idle" in w],
+    }
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    window_s = 3.0 if quick else 20.0
+    quiet = empty_tick(window_s)
+    with busy_processes(1):
+        time.sleep(0.5)  # the neighbour at full speed first
+        busy = empty_tick(window_s)
+    cold = cold_work(20 if quick else 100)
+    figures = {
+        "empty tick p99, quiet": figure(quiet["late_us"]["p99"], "us", 100.0, "the hosts' 100 us"),
+        "empty tick overruns, quiet": figure(
+            quiet["overrun_rate"], "", 0.001, "the hosts' 1 tick in 1000"
+        ),
+        "empty tick p99, one busy": figure(
+            busy["late_us"]["p99"], "us", 500.0, "the hosts' 500 us"
+        ),
+        "report cold/warm (200 ms)": figure(
+            cold["cold_factor_200ms"], "x", None, "warm loops underrate rare work by this"
+        ),
+    }
+    return {
+        "cpus": os.cpu_count(),
+        "idle": idle_settings(),
+        "quiet": quiet,
+        "one_busy": busy,
+        "cold": cold,
+        "figures": figures,
+    }
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["--probe"]:
+        print(json.dumps(empty_tick(float(sys.argv[2]), PROBE_PRIORITY)))
+    else:
+        bench_main(run, "floor")
