@@ -2,8 +2,9 @@
 turned into "no valid reading" instead of a stale number.
 
 IPC-2's extension point (`RangeFilter`, the `omnilab.sonar_filters` registry); the built-in
-`kalman` is a constant-velocity Kalman filter with a gate, and a median vote on real steps.
-filterpy is imported when the first track is built, not with this module: it pulls in scipy.
+`kalman` is a constant-velocity Kalman filter with a gate, and a median vote on real steps, on
+plain floats (`CvKalman`); `kalman-filterpy` is the same track with filterpy's KalmanFilter,
+the reference the floats are tested against (imported only when chosen: it pulls in scipy).
 The model, the gate, misses and the reasons: docs/IPC2.md, "The sonar filter".
 """
 
@@ -54,19 +55,97 @@ class FilterStats:
     invalidations: int = 0
 
 
-def _kalman_filter() -> Any:
-    """filterpy's KalmanFilter class (the module docstring says why it is imported late)."""
-    from filterpy.kalman import KalmanFilter
+class CvEstimator(Protocol):
+    """The constant-velocity Kalman filter a track runs: range and range rate, range measured."""
 
-    return KalmanFilter
+    @property
+    def range_m(self) -> float:
+        """[m] the state's range."""
+        ...
+
+    @property
+    def rate_m_s(self) -> float:
+        """[m/s] its rate."""
+        ...
+
+    @property
+    def range_var_m2(self) -> float:
+        """[m^2] the range's variance, P[0, 0]."""
+        ...
+
+    @property
+    def rate_var(self) -> float:
+        """[m^2/s^2] the rate's variance, P[1, 1]."""
+        ...
+
+    def start(self, z_m: float, range_var_m2: float, rate_var: float) -> None:
+        """A new track at range `z_m` [m], at rest, with these variances."""
+        ...
+
+    def predict(self, dt_s: float, accel_var: float) -> None:
+        """`dt_s` [s] on with white-noise acceleration of variance `accel_var` [m^2/s^4]."""
+        ...
+
+    def update(self, z_m: float, meas_var_m2: float) -> None:
+        """Fold in a range `z_m` [m] measured with variance `meas_var_m2` [m^2]."""
+        ...
+
+
+class CvKalman:
+    """The constant-velocity Kalman filter on plain floats: the `kalman` model's estimator.
+
+    filterpy's KalmanFilter with F = [[1, dt], [0, 1]], Q = Q_discrete_white_noise(2, dt, var)
+    = var [[dt^4/4, dt^3/2], [dt^3/2, dt^2]], H = [1, 0] and its Joseph-form update, written
+    out for these 2 x 2 matrices: the same arithmetic in the same order but for numpy's
+    matrix products (the tests hold it to `FilterpyCv` within 1e-12). IPC-2 runs a filter update
+    per echo inside its tick, from cold caches after each sparse sleep: filterpy's numpy took
+    50 us warm and 330 us at p90 in the process per update (two a window), this a few us.
+    """
+
+    __slots__ = ("cov", "range_m", "range_var_m2", "rate_m_s", "rate_var")
+
+    def __init__(self) -> None:
+        self.range_m = 0.0
+        self.rate_m_s = 0.0
+        self.range_var_m2 = 1.0  # P00
+        self.cov = 0.0  # P01 = P10 [m^2/s]
+        self.rate_var = 1.0  # P11
+
+    def start(self, z_m: float, range_var_m2: float, rate_var: float) -> None:
+        self.range_m, self.rate_m_s = z_m, 0.0
+        self.range_var_m2, self.cov, self.rate_var = range_var_m2, 0.0, rate_var
+
+    def predict(self, dt_s: float, accel_var: float) -> None:
+        p00, p01, p11 = self.range_var_m2, self.cov, self.rate_var
+        dt2 = dt_s * dt_s
+        self.range_m += dt_s * self.rate_m_s
+        # F P F^T + Q
+        self.range_var_m2 = (
+            (p00 + dt_s * p01) + dt_s * (p01 + dt_s * p11) + accel_var * (dt2 * dt2 / 4)
+        )
+        self.cov = (p01 + dt_s * p11) + accel_var * (dt2 * dt_s / 2)
+        self.rate_var = p11 + accel_var * dt2
+
+    def update(self, z_m: float, meas_var_m2: float) -> None:
+        p00, p01, p11 = self.range_var_m2, self.cov, self.rate_var
+        y = z_m - self.range_m
+        s = p00 + meas_var_m2
+        k0, k1 = p00 / s, p01 / s
+        self.range_m += k0 * y
+        self.rate_m_s += k1 * y
+        # Joseph form: (I - K H) P (I - K H)^T + K R K^T, as filterpy computes it
+        a = 1.0 - k0
+        self.range_var_m2 = a * p00 * a + k0 * meas_var_m2 * k0
+        self.cov = a * (p01 - k1 * p00) + k0 * meas_var_m2 * k1
+        self.rate_var = (k1 * p00 - p01) * k1 + (p11 - k1 * p01) + k1 * meas_var_m2 * k1
 
 
 @functools.lru_cache(maxsize=64)
 def _process_noise(dt: float, var: float) -> np.ndarray:
     """filterpy's Q_discrete_white_noise(dim=2, dt, var), kept per (dt, var): a sensor's steps
     are its firing period, a handful of distinct floats a run, and each call of filterpy's
-    builds it through scipy's block_diag (half a track's update, py-spy on IPC-2). Read-only,
-    since every track with that step shares it."""
+    builds it through scipy's `block_diag`. Read-only, since every track with that step
+    shares it."""
     from filterpy.common import Q_discrete_white_noise
 
     q: np.ndarray = Q_discrete_white_noise(dim=2, dt=dt, var=var)
@@ -74,14 +153,57 @@ def _process_noise(dt: float, var: float) -> np.ndarray:
     return q
 
 
+class FilterpyCv:
+    """The same model through filterpy's KalmanFilter: the reference `CvKalman` is tested
+    against, and the `kalman-filterpy` model. filterpy is imported when the first is built:
+    it pulls in scipy (a second of IPC-2's start-up)."""
+
+    def __init__(self) -> None:
+        from filterpy.kalman import KalmanFilter
+
+        self.kf = KalmanFilter(dim_x=2, dim_z=1)
+        self.kf.H = np.array([[1.0, 0.0]])
+
+    @property
+    def range_m(self) -> float:
+        return float(self.kf.x[0, 0])
+
+    @property
+    def rate_m_s(self) -> float:
+        return float(self.kf.x[1, 0])
+
+    @property
+    def range_var_m2(self) -> float:
+        return float(self.kf.P[0, 0])
+
+    @property
+    def rate_var(self) -> float:
+        return float(self.kf.P[1, 1])
+
+    def start(self, z_m: float, range_var_m2: float, rate_var: float) -> None:
+        self.kf.x = np.array([[z_m], [0.0]])
+        self.kf.P = np.diag([range_var_m2, rate_var])
+
+    def predict(self, dt_s: float, accel_var: float) -> None:
+        self.kf.F = np.array([[1.0, dt_s], [0.0, 1.0]])
+        self.kf.Q = _process_noise(dt_s, accel_var)
+        self.kf.predict()
+
+    def update(self, z_m: float, meas_var_m2: float) -> None:
+        self.kf.R = np.array([[meas_var_m2]])
+        # z as a (1, 1) column: filterpy 2.0 mis-shapes x from a bare scalar
+        self.kf.update(np.array([[z_m]]))
+
+
 class SonarTrack:
     """The filter of one transducer."""
 
-    def __init__(self, sensor: int, params: SonarFilter):
+    def __init__(
+        self, sensor: int, params: SonarFilter, estimator: Callable[[], CvEstimator] = CvKalman
+    ):
         self.sensor = sensor
         self.params = params
-        self.kf = _kalman_filter()(dim_x=2, dim_z=1)
-        self.kf.H = np.array([[1.0, 0.0]])
+        self.estimator = estimator()
         self._raw: deque[float] = deque(maxlen=params.median_window)
         self._active = False
         self._t: float | None = None  # time of the filter state
@@ -125,9 +247,7 @@ class SonarTrack:
         return self.last
 
     def _start(self, z: float, t: float) -> None:
-        self.kf.x = np.array([[z], [0.0]])
-        self.kf.P = np.diag([self.params.measurement_std_m**2, INITIAL_RATE_STD_M_S**2])
-        self.kf.R = np.array([[self.params.measurement_std_m**2]])
+        self.estimator.start(z, self.params.measurement_std_m**2, INITIAL_RATE_STD_M_S**2)
         self._t = t
         self._active = True
 
@@ -135,9 +255,7 @@ class SonarTrack:
         assert self._t is not None
         dt = max(0.0, t - self._t)
         if dt > 0:
-            self.kf.F = np.array([[1.0, dt], [0.0, 1.0]])
-            self.kf.Q = _process_noise(dt, self.params.process_accel_std_m_s2**2)
-            self.kf.predict()
+            self.estimator.predict(dt, self.params.process_accel_std_m_s2**2)
         self._t = t
 
     def update(self, t: float, raw_m: float | None) -> Reading:
@@ -156,13 +274,11 @@ class SonarTrack:
                 self._start(raw_m, t)
                 accepted = True
             else:
-                self.kf.R = np.array([[p.measurement_std_m**2]])
-                predicted = float(self.kf.x[0, 0])
-                s_var = float(self.kf.P[0, 0]) + p.measurement_std_m**2
+                predicted = self.estimator.range_m
+                s_var = self.estimator.range_var_m2 + p.measurement_std_m**2
                 gate = max(p.gate_m, GATE_SIGMAS * math.sqrt(s_var))
                 if abs(raw_m - predicted) <= gate:
-                    # z as a (1, 1) column: filterpy 2.0 mis-shapes x from a bare scalar
-                    self.kf.update(np.array([[raw_m]]))
+                    self.estimator.update(raw_m, p.measurement_std_m**2)
                     accepted = True
                 else:
                     median = float(np.median(self._raw))
@@ -186,7 +302,7 @@ class SonarTrack:
                 self.stats.invalidations += 1
         age = math.inf if self._t_accepted is None else t - self._t_accepted
         if self._active:
-            r = max(0.0, float(self.kf.x[0, 0]))
+            r = max(0.0, self.estimator.range_m)
             reading = Reading(
                 sensor=self.sensor,
                 t_s=t,
@@ -195,8 +311,8 @@ class SonarTrack:
                 valid=True,
                 age_s=age,
                 misses=self.misses,
-                rate_m_s=float(self.kf.x[1, 0]),
-                std_m=math.sqrt(max(0.0, float(self.kf.P[0, 0]))),
+                rate_m_s=self.estimator.rate_m_s,
+                std_m=math.sqrt(max(0.0, self.estimator.range_var_m2)),
                 rejected=rejected,
             )
         else:
@@ -285,8 +401,19 @@ def _kalman(settings: SonarFilter, params: Mapping[str, Any], context: FilterCon
     return SonarTrack(context.sensor, settings)
 
 
+def _kalman_filterpy(
+    settings: SonarFilter, params: Mapping[str, Any], context: FilterContext
+) -> SonarTrack:
+    """The `kalman` model with filterpy's KalmanFilter inside: the reference, selectable."""
+    load_filter_params(KalmanParams, params, context)
+    return SonarTrack(context.sensor, settings, FilterpyCv)
+
+
 FILTERS: PluginRegistry[FilterFactory] = PluginRegistry(
-    ENTRY_POINT_GROUP, "sonar filter", "sonar.filter.model", {"kalman": _kalman}
+    ENTRY_POINT_GROUP,
+    "sonar filter",
+    "sonar.filter.model",
+    {"kalman": _kalman, "kalman-filterpy": _kalman_filterpy},
 )
 
 

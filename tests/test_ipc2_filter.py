@@ -7,8 +7,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from ipc2_sonar.filter import SonarTrack
+from ipc2_sonar.filter import CvKalman, FilterpyCv, SonarTrack
 from omnilab.robot import SonarFilter
 
 DT_S = 0.120  # one full cycle of the default schedule on a 1 ms tick (4 groups x 30 ms)
@@ -87,7 +89,7 @@ def test_a_box_moving_towards_the_robot_is_tracked_with_bounded_lag() -> None:
         errors.append(r.filtered_m - true_m)
     assert max(abs(e) for e in errors[15:]) < 0.02
     # the rate is learned too, within 3 of the filter's own standard deviations of it
-    rate_std = math.sqrt(track.kf.P[1, 1])
+    rate_std = math.sqrt(track.estimator.rate_var)
     assert rate_std < 0.2
     assert track.last.rate_m_s == pytest.approx(speed, abs=3 * rate_std)
 
@@ -141,3 +143,69 @@ def test_the_kept_process_noise_is_filterpys_and_cannot_change(dt: float) -> Non
     assert _process_noise(dt, 0.25) is q
     with pytest.raises(ValueError):
         q[0, 0] = 1.0
+
+
+# The floats against filterpy: the same model, the same formulas (F P F^T + Q, the Joseph
+# update); numpy's 2x2 products sum in another order and filterpy multiplies by 1/S where the
+# floats divide, a few ulps a step. A stable filter does not grow those (its covariance
+# converges), so over a hundred steps 1e-12 relative is three orders of magnitude above them.
+REL = 1e-12
+
+operations = st.lists(
+    st.one_of(
+        st.tuples(st.just("predict"), st.floats(1e-3, 2.0), st.floats(0.01, 25.0)),
+        st.tuples(st.just("update"), st.floats(0.05, 6.0), st.floats(1e-4, 0.1)),
+    ),
+    min_size=1,
+    max_size=100,
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(z0=st.floats(0.05, 6.0), std=st.floats(1e-3, 0.1), ops=operations)
+def test_the_float_kalman_is_filterpys_within_rounding(
+    z0: float, std: float, ops: list[tuple[str, float, float]]
+) -> None:
+    floats, reference = CvKalman(), FilterpyCv()
+    for est in (floats, reference):
+        est.start(z0, std**2, 1.0)
+    for op, a, b in ops:
+        if op == "predict":  # a = dt [s], b = acceleration variance [m^2/s^4]
+            floats.predict(a, b)
+            reference.predict(a, b)
+        else:  # a = the range measured [m], b = its standard deviation [m]
+            floats.update(a, b**2)
+            reference.update(a, b**2)
+        for name in ("range_m", "rate_m_s", "range_var_m2", "rate_var"):
+            assert getattr(floats, name) == pytest.approx(
+                getattr(reference, name), rel=REL, abs=1e-15
+            ), (name, op)
+
+
+def test_a_track_on_floats_reads_what_the_filterpy_track_reads() -> None:
+    # One echo stream with everything a track meets: a slow approach with noise, spikes the gate
+    # rejects, lost echoes, a step to a new range (the median restarts the track), and enough
+    # misses to drop it.
+    rng = np.random.default_rng(7)
+    floats, reference = SonarTrack(0, PARAMS), SonarTrack(0, PARAMS, FilterpyCv)
+    seen = set()
+    for k in range(400):
+        t = k * DT_S
+        z: float | None = 3.0 - 0.2 * t + float(rng.normal(0.0, 0.01))
+        if k % 37 == 5:
+            z = 0.6  # a spike
+        elif 200 <= k < 260:
+            z = 1.2 + float(rng.normal(0.0, 0.01))  # something stepped in front
+        elif k % 11 == 3 or 300 <= k < 330:
+            z = None  # lost echoes, then a long gap
+        a, b = floats.update(t, z), reference.update(t, z)
+        assert (a.valid, a.rejected, a.misses, a.raw_m) == (b.valid, b.rejected, b.misses, b.raw_m)
+        seen.add((a.valid, a.rejected))
+        if a.valid:
+            assert b.filtered_m is not None
+            assert a.filtered_m == pytest.approx(b.filtered_m, rel=REL)
+            assert a.rate_m_s == pytest.approx(b.rate_m_s, rel=REL, abs=1e-15)
+            assert a.std_m == pytest.approx(b.std_m, rel=REL)
+    assert floats.stats == reference.stats
+    assert floats.stats.spikes > 0 and floats.stats.steps > 0 and floats.stats.invalidations > 0
+    assert {(True, False), (False, False)} <= seen

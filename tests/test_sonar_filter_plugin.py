@@ -132,7 +132,7 @@ def test_bad_filter_choices_name_the_key(median_installed: Path, tmp_path: Path)
         make_filters(load_robot(robot_file(tmp_path, 'model = "medain"')))
     message = info.value.format_message()
     assert "sonar.filter.model" in message and "unknown sonar filter 'medain'" in message
-    assert "kalman, median" in message  # what is known, so the typo is obvious
+    assert "kalman, kalman-filterpy, median" in message  # what is known, so the typo is obvious
     bad = robot_file(tmp_path, 'model = "median"\nparams = { window = 0 }')
     with pytest.raises(ConfigError) as info:
         make_filters(load_robot(bad))
