@@ -31,6 +31,7 @@ ALL = (
     "sim",
     "link",
     "drive",
+    "floor",
     "sonar",
     "virtual",
     "system",
