@@ -10,6 +10,7 @@ Tasks, priorities and why: docs/IPC1.md ("Tasks and priorities") and docs/ARCHIT
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import deque
@@ -570,13 +571,14 @@ class Controller:
         """Take the status report's snapshot in the tick; turning it into JSON for the
         publisher and the recorder is posted off the tick (`Scheduler.offload`)."""
         self._refresh_link_stats()
-        snapshot = self.snapshot(tick.t)
+        part = self._snapshot_of_bases(tick.t)
         if self.scheduler is None:
-            self._send_report(snapshot)
+            self._send_report(part)
         else:
-            self.scheduler.offload.post("report", lambda: self._send_report(snapshot))
+            self.scheduler.offload.post("report", lambda: self._send_report(part))
 
-    def _send_report(self, snapshot: Ipc1Report) -> None:
+    def _send_report(self, part: Ipc1Report) -> None:
+        snapshot = self._with_scheduler(part)
         report = snapshot.to_dict()
         self.last_report = report
         self.publish_status(report)
@@ -585,6 +587,20 @@ class Controller:
 
     def snapshot(self, t_s: float) -> Ipc1Report:
         """The report: mode, task, pose, velocities, wheels, sonar, link, executive timing."""
+        return self._with_scheduler(self._snapshot_of_bases(t_s))
+
+    def _with_scheduler(self, part: Ipc1Report) -> Ipc1Report:
+        """The report with its scheduler's figures, which the report task adds off the tick:
+        percentiles of the last 4096 ticks (half the report's cost in the tick) mean the same
+        a few ticks later, and the counters only ever grow."""
+        sched = self.scheduler
+        if sched is None:
+            return part
+        executive = {**sched.stats.summary(), "tasks": sched.task_stats(), **part.executive}
+        return dataclasses.replace(part, executive=executive)
+
+    def _snapshot_of_bases(self, t_s: float) -> Ipc1Report:
+        """Everything of the report that must be one tick's state: all but the scheduler's."""
         sysb = self.system
         pose = sysb.pose
         vel = sysb.velocity
@@ -600,11 +616,7 @@ class Controller:
             for r in self.sensor.readings
         )
         link = self.sensor.link
-        sched = self.scheduler
         executive: dict[str, Any] = {}
-        if sched is not None:
-            executive = dict(sched.stats.summary())
-            executive["tasks"] = sched.task_stats()
         executive["stale_drive_ticks"] = self.stale_drive_ticks
         executive["drive_states"] = self.drive_states
         executive["drive_lost"] = self.drive_lost

@@ -201,19 +201,27 @@ def run_ipc2(
         closers.append(status_pub)
 
         def status_task(tick: Tick) -> None:
-            data = status(tick.t)  # in the tick: one consistent state; the JSON off it
+            data = core_status(tick.t)  # in the tick: one consistent state; the rest off it
             sched.offload.post("status", lambda: send_status(data))
 
         def send_status(data: dict[str, Any]) -> None:
+            with_scheduler(data)
             link.send(data["link"])
             status_pub.put(json.dumps(data).encode())
 
-        def status(t: float) -> dict[str, Any]:
+        def core_status(t: float) -> dict[str, Any]:
             data = core.status(t)
             data["world"] = pinger.counters()
             data["link"] = link.snapshot()
+            return data
+
+        def with_scheduler(data: dict[str, Any]) -> dict[str, Any]:
+            # percentiles of the last ticks and growing counters: the same a few ticks later
             data["scheduler"] = {**sched.stats.summary(), "tasks": sched.task_stats()}
             return data
+
+        def status(t: float) -> dict[str, Any]:
+            return with_scheduler(core_status(t))
 
         sched.add_periodic("status", STATUS_PERIOD_S, status_task, priority=20, offset_ticks=1)
         say(

@@ -450,14 +450,19 @@ def run_world(
             truth_pub.put(core.truth_payload())
 
         def sim_status(_tick: Tick) -> None:
-            data = {
-                "t": core.plant.t,
-                "scheduler": sched.stats.summary(),
-                "counters": dict(vars(core.counters)),
-                "drive_bus": drive.name,
-                "drive_torn_reads": drive.torn_reads,
-            }
-            sched.offload.post("sim-status", lambda: status_pub.put(json.dumps(data)))
+            t_s, counters = core.plant.t, dict(vars(core.counters))
+
+            def send() -> None:  # off the tick: the scheduler's percentiles and the JSON
+                data = {
+                    "t": t_s,
+                    "scheduler": sched.stats.summary(),
+                    "counters": counters,
+                    "drive_bus": drive.name,
+                    "drive_torn_reads": drive.torn_reads,
+                }
+                status_pub.put(json.dumps(data))
+
+            sched.offload.post("sim-status", send)
 
         def status(_tick: Tick) -> None:
             s = sched.stats.summary()
