@@ -614,6 +614,7 @@ def _measure(platform: _Platform, phase: str, busy: int, window_s: float) -> dic
     out: dict[str, Any] = {"phase": phase, "busy_processes": busy, "window_s": window_s}
     with busy_processes(busy) as busy_pids:
         driver = _Driver(platform, phase)
+        probe: FloorProbe | None = None
         try:
             driver.start()
             time.sleep(SETTLE_S)  # the bench's own pacing, not a platform task
@@ -636,6 +637,8 @@ def _measure(platform: _Platform, phase: str, busy: int, window_s: float) -> dic
             load1 = os.getloadavg()
             out["floor"] = probe.result(timeout_s=REPORT_WAIT_S)
         finally:
+            if probe is not None:
+                probe.close()  # reaped whatever happened
             driver.stop()
     elapsed = t1 - t0
     cpu = {

@@ -159,11 +159,12 @@ class Offload:
     The 5 Hz reports are the hosts' rarest and largest work: on a VM whose idle vCPU halts, code
     that ran 200 ms ago runs from cold caches, several times its warm cost (docs/ARCHITECTURE.md,
     budget), and one report inside a tick made it overrun. A task keeps in its tick what must
-    see one consistent state (the snapshot of the bases) and posts the rest (turning frozen
-    records into JSON, publishing, recording) here. What is posted must only read what it is
-    given. Until `start` (a virtual run, a test stepping the scheduler) `post` runs the work at
-    once, in the tick, so a virtual run's bytes do not depend on a thread. The queue is bounded:
-    a report that finds it full is dropped and counted, never waited for.
+    be one tick's state (the snapshot of the bases) and posts the rest (turning frozen records
+    into JSON, publishing, recording) here. Posted work may also read what only grows or only
+    summarises recent ticks (the scheduler's counters and percentiles): those mean the same a
+    few ticks later. Until `start` (a virtual run, a test stepping the scheduler) `post` runs
+    the work at once, in the tick, so a virtual run's bytes do not depend on a thread. The
+    queue is bounded: a report that finds it full is dropped and counted, never waited for.
     """
 
     def __init__(
@@ -172,30 +173,31 @@ class Offload:
         max_queue: int = 16,
         on_error: Callable[[str, BaseException], None] | None = None,
         timer: Callable[[], float] = time.perf_counter,
+        stats: TickStats | None = None,
     ):
         self.max_queue = max_queue
         self.on_error = on_error
         self._timer = timer
-        self._queue: collections.deque[tuple[str, Callable[[], None]]] = collections.deque()
-        self._ring = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._closing = False
+        self._stats = stats  # its errors count in the scheduler's task_errors
+        self._worker: _OffloadWorker | None = None
         self.task = _Task(name="offload", fn=lambda _tick: None, priority=0)  # its counters
         self.dropped = 0
+        self.abandoned = 0  # posts a worker that would not stop in time never ran
 
     @property
     def threaded(self) -> bool:
-        return self._thread is not None
+        return self._worker is not None
 
     def post(self, name: str, work: Callable[[], None]) -> None:
         """Run `work()` off the tick (at once before `start`); `name` says whose it is."""
-        if self._thread is None:
+        worker = self._worker
+        if worker is None:
             self._run(name, work)
-        elif len(self._queue) >= self.max_queue:
+        elif len(worker.queue) >= self.max_queue:
             self.dropped += 1
         else:
-            self._queue.append((name, work))
-            self._ring.set()
+            worker.queue.append((name, work))
+            worker.ring.set()
 
     def _run(self, name: str, work: Callable[[], None]) -> None:
         task = self.task
@@ -204,41 +206,68 @@ class Offload:
             work()
         except Exception as exc:  # a report that fails must not take its host down
             task.errors += 1
+            if self._stats is not None:
+                self._stats.offload_errors += 1
             if self.on_error is not None:
-                self.on_error(name, exc)
+                with contextlib.suppress(Exception):  # nor its error's report
+                    self.on_error(name, exc)
         task.runs += 1
         spent = self._timer() - started
         if spent > task.worst_s:
             task.worst_s = spent
 
-    def _serve(self) -> None:
-        queue, ring = self._queue, self._ring
+    def _serve(self, worker: _OffloadWorker) -> None:
+        queue, ring = worker.queue, worker.ring
         while True:
             ring.wait()
             ring.clear()
             while queue:
-                self._run(*queue.popleft())
-            if self._closing:
+                try:
+                    name, work = queue.popleft()
+                except IndexError:  # abandoned by `stop` meanwhile
+                    break
+                self._run(name, work)
+            if worker.closing:
                 return
 
     def start(self) -> None:
         """Serve posts on a worker thread from now on (a real process, around `Scheduler.run`)."""
-        if self._thread is None:
-            self._closing = False
-            self._thread = threading.Thread(target=self._serve, name="offload", daemon=True)
-            self._thread.start()
+        if self._worker is None:
+            worker = _OffloadWorker()
+            worker.thread = threading.Thread(
+                target=self._serve, args=(worker,), name="offload", daemon=True
+            )
+            self._worker = worker
+            worker.thread.start()
 
     def stop(self, timeout_s: float = 2.0) -> None:
-        """Serve what is queued, end the worker, and run posts at once again."""
-        thread = self._thread
-        if thread is None:
+        """Serve what is queued, end the worker, and run posts at once again. A worker that
+        does not end within `timeout_s` (stuck in a send) is left to end by itself with what
+        it was doing; what it had not begun is dropped (`abandoned`), never run here
+        beside it, so nothing runs twice at once or after its publisher closed."""
+        worker = self._worker
+        if worker is None:
             return
-        self._closing = True
-        self._ring.set()
-        thread.join(timeout_s)
-        self._thread = None
-        while self._queue:  # the worker did not finish in time: run the rest here
-            self._run(*self._queue.popleft())
+        worker.closing = True
+        worker.ring.set()
+        assert worker.thread is not None
+        worker.thread.join(timeout_s)
+        if worker.thread.is_alive():
+            self.abandoned += len(worker.queue)
+            worker.queue.clear()
+        self._worker = None
+
+
+@dataclass
+class _OffloadWorker:
+    """One worker's queue and flags: a later `start` never revives an older worker."""
+
+    queue: collections.deque[tuple[str, Callable[[], None]]] = field(
+        default_factory=collections.deque
+    )
+    ring: threading.Event = field(default_factory=threading.Event)
+    closing: bool = False
+    thread: threading.Thread | None = None
 
 
 # Upper edges of the lateness histogram's buckets [us]; the last bucket holds the rest. The
@@ -336,8 +365,10 @@ class TickStats:
     resyncs: int = 0  # times the schedule fell so far behind it restarted from now
     skipped_ticks: int = 0  # ticks never run because of a resync (counted in overruns too)
     task_errors: int = 0
-    # Each overrun blamed on what took most of its tick: the longest task, or "wake" when the
-    # tick started later than any task in it ran (the machine, not the host's own work).
+    offload_errors: int = 0  # posted work that raised (written by the offload's thread only)
+    # Each overrunning tick blamed on the longest task in it, or on its late start: "catch-up"
+    # when the tick before ran into it, "wake" when not (the machine, not the host's own work).
+    # Ticks given up by a resync are counted in `overruns` but not blamed.
     overrun_blame: dict[str, int] = field(default_factory=dict)
     late_max_s_total: float = 0.0
     realtime: str = "not asked"  # how the tick thread is scheduled (Scheduler.run)
@@ -376,7 +407,7 @@ class TickStats:
                 "late_p99_s": 0.0,
                 "late_max_s": 0.0,
                 "busy_p99_s": 0.0,
-                "task_errors": 0,
+                "task_errors": self.task_errors + self.offload_errors,
                 **whole,
             }
         late = self.lateness_s[:n]
@@ -389,7 +420,7 @@ class TickStats:
             "late_p99_s": float(p99),
             "late_max_s": float(late.max()),
             "busy_p99_s": linear_percentiles(self.busy_s[:n], (99.0,))[0],
-            "task_errors": self.task_errors,
+            "task_errors": self.task_errors + self.offload_errors,
             **whole,
         }
 
@@ -434,7 +465,9 @@ class Scheduler:
         self._stop_asked = False
         self._run_thread: int | None = None  # threading.get_ident() of the thread in run()
         self._last_done = -math.inf  # when the last tick's tasks ended (overrun blame)
-        self.offload = Offload(on_error=on_error, timer=timer)  # a thread: run(offload_thread=)
+        self.offload = Offload(
+            on_error=on_error, timer=timer, stats=self.stats
+        )  # run(offload_thread=)
 
     # -- registration -------------------------------------------------------------------------
     def add_periodic(
@@ -480,15 +513,16 @@ class Scheduler:
         return self._tick
 
     def task_stats(self) -> dict[str, dict[str, float]]:
-        """Each task's runs, errors and worst wall time, and the offload worker's, if it ran."""
+        """Each task's runs, errors and worst wall time, and the offload worker's while it runs."""
         tasks = list(self._tasks)
-        if self.offload.task.runs or self.offload.threaded:
+        if self.offload.threaded:  # inline, its time is inside the posting task's own
             tasks.append(self.offload.task)
         out: dict[str, dict[str, float]] = {
             t.name: {"runs": t.runs, "errors": t.errors, "worst_s": t.worst_s} for t in tasks
         }
         if "offload" in out:
             out["offload"]["dropped"] = self.offload.dropped
+            out["offload"]["abandoned"] = self.offload.abandoned
         return out
 
     # -- running ------------------------------------------------------------------------------
@@ -632,13 +666,13 @@ class Scheduler:
         """
         restore = None
         self._run_thread = threading.get_ident()
-        if offload_thread:
-            self.offload.start()
-        if realtime_priority is not None:
-            freeze_heap()
-            self.stats.gc = GC_WATCH
-            restore, self.stats.realtime = enter_realtime(realtime_priority)
         try:
+            if offload_thread:
+                self.offload.start()
+            if realtime_priority is not None:
+                freeze_heap()
+                self.stats.gc = GC_WATCH
+                restore, self.stats.realtime = enter_realtime(realtime_priority)
             first = self._tick
             end = None if duration_s is None else self.deadline(self._tick) + duration_s
             end_index = (

@@ -174,6 +174,7 @@ def test_each_overrun_is_blamed_on_its_longest_task_or_its_late_start():
 
 def test_offload_runs_at_once_until_started_then_in_order_on_its_thread():
     sched = Scheduler(WallClock(), 0.001)
+    sched.offload.max_queue = 64  # a slow worker on a loaded machine must not drop any here
     ran: list[tuple[str, str]] = []
 
     def work(tag: str) -> None:
@@ -181,40 +182,69 @@ def test_offload_runs_at_once_until_started_then_in_order_on_its_thread():
 
     sched.offload.post("report", lambda: work("before"))
     assert ran == [("before", threading.current_thread().name)]  # inline: the tick's thread
-    sched.add_periodic(
-        "post", 0.001, lambda t: sched.offload.post("r", lambda: work(str(t.index))), priority=1
-    )
+    assert "offload" not in sched.task_stats()  # inline, its time is the posting task's
+
+    def post(tick: Tick) -> None:
+        sched.offload.post("r", lambda: work(str(tick.index)))
+        if tick.index == 0:
+            assert "offload" in sched.task_stats()  # while it runs on its thread
+
+    sched.add_periodic("post", 0.001, post, priority=1)
     sched.run(max_ticks=20, offload_thread=True)
+    assert sched.stats.task_errors == 0  # the assertion inside the task held
     # run() ends by serving what was queued: every tick's post ran, in order, on the worker.
     assert [tag for tag, _ in ran[1:]] == [str(i) for i in range(20)]
     assert {thread for _, thread in ran[1:]} == {"offload"}
     assert not sched.offload.threaded  # after the run: inline again
-    stats = sched.task_stats()["offload"]
-    assert stats["runs"] == 21 and stats["errors"] == 0 and stats["dropped"] == 0
+    task = sched.offload.task
+    assert task.runs == 21 and task.errors == 0 and sched.offload.dropped == 0
 
 
-def test_offload_queue_is_bounded_and_a_failing_post_is_counted():
+def test_offload_queue_is_bounded_and_a_failing_post_is_counted_and_survived():
     errors: list[str] = []
-    sched = Scheduler(WallClock(), 0.001, on_error=lambda name, exc: errors.append(name))
+
+    def on_error(name: str, exc: BaseException) -> None:
+        errors.append(name)
+        raise OSError("the log is gone")  # a failing error report must not end the worker
+
+    sched = Scheduler(WallClock(), 0.001, on_error=on_error)
     gate = threading.Event()
     sched.offload.max_queue = 3
     sched.offload.start()
     try:
-        sched.offload.post("block", lambda: gate.wait(5.0))  # holds the worker
+        sched.offload.post("bad", lambda: 1 / 0)  # raises on the worker
+        sched.offload.post("block", lambda: gate.wait(5.0))  # then holds the worker
         deadline = time.monotonic() + 5.0
-        while sched.offload._queue and time.monotonic() < deadline:
-            time.sleep(0.001)  # until the worker took it
+        while sched.offload._worker.queue and time.monotonic() < deadline:  # type: ignore[union-attr]
+            time.sleep(0.001)  # until the worker took both
         for _ in range(5):  # 3 fit in the queue, 2 are dropped, never waited for
             sched.offload.post("report", lambda: None)
-        sched.offload.post("bad", lambda: 1 / 0)  # full too: dropped
-        assert sched.offload.dropped == 3
+        assert sched.offload.dropped == 2
         gate.set()
     finally:
         sched.offload.stop()
-    sched.offload.post("bad", lambda: 1 / 0)  # inline now: counted, reported, not raised
     assert errors == ["bad"]
-    stats = sched.task_stats()["offload"]
-    assert stats["runs"] == 5 and stats["errors"] == 1 and stats["dropped"] == 3
+    task = sched.offload.task
+    assert task.runs == 5 and task.errors == 1 and sched.offload.abandoned == 0
+    assert sched.stats.summary()["task_errors"] == 1  # counted with the tasks' errors
+
+
+def test_offload_stop_leaves_a_stuck_worker_and_never_runs_its_queue_beside_it():
+    sched = Scheduler(WallClock(), 0.001)
+    gate = threading.Event()
+    ran: list[str] = []
+    sched.offload.start()
+    sched.offload.post("stuck", lambda: gate.wait(5.0))  # a send that hangs
+    sched.offload.post("after", lambda: ran.append("after"))
+    time.sleep(0.05)
+    sched.offload.stop(timeout_s=0.1)
+    # The worker did not end in time: what it had not begun is dropped and counted, not run
+    # here beside it (it might still be using a publisher the host is about to close).
+    assert sched.offload.abandoned == 1 and ran == []
+    assert not sched.offload.threaded
+    sched.offload.post("inline", lambda: ran.append("inline"))  # inline again, at once
+    assert ran == ["inline"]
+    gate.set()
 
 
 def test_far_behind_schedule_resyncs_instead_of_bursting():
