@@ -147,8 +147,12 @@ def test_the_kept_process_noise_is_filterpys_and_cannot_change(dt: float) -> Non
 
 # The floats against filterpy: the same model, the same formulas (F P F^T + Q, the Joseph
 # update); numpy's 2x2 products sum in another order and filterpy multiplies by 1/S where the
-# floats divide, a few ulps a step. A stable filter does not grow those (its covariance
-# converges), so over a hundred steps 1e-12 relative is three orders of magnitude above them.
+# floats divide, a few ulps of each term a step. Such errors are relative to the magnitudes the
+# arithmetic has carried, not to the result: a rate that ends small after large innovations
+# cancelled is their difference (hypothesis found -0.0293 after innovations of 4 m, off by 4e-14).
+# So each quantity is compared within 1e-12 of the largest magnitude it has had in the sequence;
+# a stable filter does not grow its rounding, and over a hundred steps that is still three orders
+# of magnitude above it.
 REL = 1e-12
 
 operations = st.lists(
@@ -169,6 +173,8 @@ def test_the_float_kalman_is_filterpys_within_rounding(
     floats, reference = CvKalman(), FilterpyCv()
     for est in (floats, reference):
         est.start(z0, std**2, 1.0)
+    names = ("range_m", "rate_m_s", "range_var_m2", "rate_var")
+    scale = {name: abs(getattr(reference, name)) for name in names}
     for op, a, b in ops:
         if op == "predict":  # a = dt [s], b = acceleration variance [m^2/s^4]
             floats.predict(a, b)
@@ -176,9 +182,11 @@ def test_the_float_kalman_is_filterpys_within_rounding(
         else:  # a = the range measured [m], b = its standard deviation [m]
             floats.update(a, b**2)
             reference.update(a, b**2)
-        for name in ("range_m", "rate_m_s", "range_var_m2", "rate_var"):
+        for name in names:
+            expected = getattr(reference, name)
+            scale[name] = max(scale[name], abs(expected))
             assert getattr(floats, name) == pytest.approx(
-                getattr(reference, name), rel=REL, abs=1e-15
+                expected, rel=0.0, abs=REL * max(scale[name], 1e-3)
             ), (name, op)
 
 
