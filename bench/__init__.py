@@ -23,11 +23,13 @@ import numpy as np
 
 
 def percentiles(samples: Any, qs: tuple[float, ...] = (50, 99)) -> dict[str, float]:
-    """p50/p99/max of a sample array, in the samples' unit (name the unit in the caller's key)."""
+    """p50/p99/max of a sample array, in the samples' unit (name the unit in the caller's key);
+    a fractional percentile is named with an underscore (99.9: "p99_9")."""
     arr = np.asarray(samples, dtype=float)
+    names = [f"p{q:g}".replace(".", "_") for q in qs]
     if arr.size == 0:
-        return {**{f"p{int(q)}": float("nan") for q in qs}, "max": float("nan"), "n": 0}
-    out = {f"p{int(q)}": float(np.percentile(arr, q)) for q in qs}
+        return {**{name: float("nan") for name in names}, "max": float("nan"), "n": 0}
+    out = {name: float(np.percentile(arr, q)) for name, q in zip(names, qs, strict=True)}
     out["max"] = float(arr.max())
     out["n"] = int(arr.size)
     return out

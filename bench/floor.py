@@ -66,7 +66,7 @@ def empty_tick(duration_s: float, priority: int = PRIORITY) -> dict[str, Any]:
     return {
         "realtime": s.realtime,
         "ticks": s.ticks,
-        "late_us": {**percentiles(a), "p99_9": float(np.percentile(a, 99.9)) if a.size else None},
+        "late_us": percentiles(a, (50, 99, 99.9)),
         "skipped_ticks": s.skipped_ticks,
         "overruns": s.overruns,
         "overrun_rate": s.overruns / max(1, s.ticks + s.skipped_ticks),

@@ -254,3 +254,12 @@ def test_steal_is_the_share_of_time_the_hypervisor_did_not_run_the_machine() -> 
     cpus = os.cpu_count() or 1
     assert machine_steal_cores(before, after) == pytest.approx(30 / 200 * cpus)
     assert machine_steal_cores(before[:5], after[:5]) is None  # an old kernel without steal
+
+
+def test_percentiles_keep_p99_and_name_a_fractional_one_apart() -> None:
+    from bench import percentiles
+
+    values = list(range(1, 1001))  # 1..1000: numpy's linear p99 = 990.01, p99.9 = 999.001
+    p = percentiles(values, (50, 99, 99.9))
+    assert p["p99"] == pytest.approx(990.01) and p["p99_9"] == pytest.approx(999.001)
+    assert p["p50"] == pytest.approx(500.5) and p["max"] == 1000 and p["n"] == 1000
