@@ -596,7 +596,7 @@ class Controller:
         sched = self.scheduler
         if sched is None:
             return part
-        executive = {**sched.stats.summary(), "tasks": sched.task_stats(), **part.executive}
+        executive = {**sched.summary(), **part.executive}
         return dataclasses.replace(part, executive=executive)
 
     def _snapshot_of_bases(self, t_s: float) -> Ipc1Report:

@@ -217,7 +217,7 @@ def run_ipc2(
 
         def with_scheduler(data: dict[str, Any]) -> dict[str, Any]:
             # percentiles of the last ticks and growing counters: the same a few ticks later
-            data["scheduler"] = {**sched.stats.summary(), "tasks": sched.task_stats()}
+            data["scheduler"] = sched.summary()
             return data
 
         def status(t: float) -> dict[str, Any]:

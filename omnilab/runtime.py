@@ -512,6 +512,11 @@ class Scheduler:
         """The index of the next tick to run."""
         return self._tick
 
+    def summary(self) -> dict[str, Any]:
+        """What a host's report says of its scheduler: `TickStats.summary()` and the task table.
+        Fit to run off the tick (percentiles of recent ticks, counters that only grow)."""
+        return {**self.stats.summary(), "tasks": self.task_stats()}
+
     def task_stats(self) -> dict[str, dict[str, float]]:
         """Each task's runs, errors and worst wall time, and the offload worker's while it runs."""
         tasks = list(self._tasks)
