@@ -12,6 +12,13 @@ sleep costs the work after it.
   core meanwhile evicts the thread's caches: rare work costs a multiple of its warm price, so
   warm benchmark loops (bench.ipc1_tick) underrate what a 5 Hz task costs in its tick.
 
+- **A GIL holder beside the tick** (`gil_holder`): the empty tick again, while a normal thread of
+  its process holds the GIL for about a millisecond in one C call (JSON of a large dict) every
+  5 ms, beside two CPU-bound processes, with that thread at nice 0 and at the nice the
+  runtime gives a real-time host's other threads (`OTHER_THREADS_NICE`). A holder preempted by
+  a neighbour keeps the tick waiting for the neighbour's time slice; the figure is the share of
+  ticks more than 2 ms late.
+
 The machine's cpuidle driver and halt-polling settings are reported beside the figures. The
 machine's noise comes in bursts of seconds: a floor measured in another window says little
 about this one, so `FloorProbe` runs the empty tick in a process of its own beside whatever a
@@ -34,7 +41,7 @@ import numpy as np
 
 from bench import bench_main, busy_processes, percentiles
 from bench.system import figure
-from omnilab.runtime import Scheduler, Tick, WallClock, enter_realtime
+from omnilab.runtime import OTHER_THREADS_NICE, Scheduler, Tick, WallClock, enter_realtime
 
 TICK_S = 0.001
 PRIORITY = 50  # the servo's and the world's (ipc1_control.host, sim.process)
@@ -70,6 +77,7 @@ def empty_tick(duration_s: float, priority: int = PRIORITY) -> dict[str, Any]:
         "skipped_ticks": s.skipped_ticks,
         "overruns": s.overruns,
         "overrun_rate": s.overruns / max(1, s.ticks + s.skipped_ticks),
+        "over_2ms_rate": float(np.mean(a > 2000.0)) if len(a) else 0.0,
     }
 
 
@@ -145,6 +153,37 @@ def cold_work(repeats: int) -> dict[str, Any]:
     return out
 
 
+def gil_holder(duration_s: float, nice: int) -> dict[str, Any]:
+    """The empty tick while a thread at `nice` holds the GIL ~1 ms in every ~6 (see above)."""
+    import threading
+
+    blob = {f"k{i}": [float(j) for j in range(30)] for i in range(300)}  # ~1 ms of json.dumps
+    stop = threading.Event()
+    held: list[float] = []
+
+    def hold() -> None:
+        me = threading.get_native_id()
+        while not stop.is_set():
+            # Its own nice each time: the tick's enter_realtime raises every other thread.
+            with contextlib.suppress(OSError):
+                os.setpriority(os.PRIO_PROCESS, me, nice)
+            t0 = time.perf_counter()
+            json.dumps(blob)
+            held.append(time.perf_counter() - t0)
+            stop.wait(0.005)
+
+    thread = threading.Thread(target=hold, name="gil-holder", daemon=True)
+    thread.start()
+    try:
+        out = empty_tick(duration_s)
+    finally:
+        stop.set()
+        thread.join(5.0)
+    out["nice"] = nice
+    out["held_ms"] = percentiles(np.array(held) * 1e3) if held else None
+    return out
+
+
 def _read(path: str) -> str | None:
     try:
         return Path(path).read_text().strip()
@@ -170,6 +209,12 @@ def run(quick: bool = False) -> dict[str, Any]:
         time.sleep(0.5)  # the neighbour at full speed first
         busy = empty_tick(window_s)
     cold = cold_work(20 if quick else 100)
+    holder: dict[str, Any] = {}
+    with busy_processes(2):
+        time.sleep(0.5)
+        for _round in range(1 if quick else 3):  # alternated: the machine's noise comes in bursts
+            for nice in (0, OTHER_THREADS_NICE):
+                holder.setdefault(f"nice_{nice}", []).append(gil_holder(window_s / 4, nice))
     figures = {
         "empty tick p99, quiet": figure(quiet["late_us"]["p99"], "us", 100.0, "the hosts' 100 us"),
         "empty tick overruns, quiet": figure(
@@ -177,6 +222,15 @@ def run(quick: bool = False) -> dict[str, Any]:
         ),
         "empty tick p99, one busy": figure(
             busy["late_us"]["p99"], "us", 500.0, "the hosts' 500 us"
+        ),
+        "GIL holder at nice 0, ticks > 2 ms late": figure(
+            max(r["over_2ms_rate"] for r in holder["nice_0"]), "", None, "two busy beside"
+        ),
+        f"GIL holder at nice {OTHER_THREADS_NICE}, ticks > 2 ms late": figure(
+            max(r["over_2ms_rate"] for r in holder[f"nice_{OTHER_THREADS_NICE}"]),
+            "",
+            0.001,
+            "the hosts' 1 tick in 1000",
         ),
         "report cold/warm (200 ms)": figure(
             cold["cold_factor_200ms"], "x", None, "warm loops underrate rare work by this"
@@ -188,6 +242,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         "quiet": quiet,
         "one_busy": busy,
         "cold": cold,
+        "gil_holder": holder,
         "figures": figures,
     }
 

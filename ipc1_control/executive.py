@@ -353,7 +353,13 @@ class Controller:
                 self._state_seq,
             )
             if trip is not None:
-                self.trigger_estop(tick.t, trip.message, wheel=trip.wheel, reason=trip.reason)
+                self.trigger_estop(
+                    tick.t,
+                    trip.message,
+                    wheel=trip.wheel,
+                    reason=trip.reason,
+                    evidence=None if trip.evidence is None else trip.evidence.as_dict(),
+                )
         self._sys.set_pose(out.pose)
         if back:
             if self.system.mode is not Mode.ESTOP:
@@ -421,8 +427,18 @@ class Controller:
         )
 
     # -- e-stop and reset -----------------------------------------------------------------------
-    def trigger_estop(self, t_s: float, message: str, *, wheel: str = "", reason: str = "") -> None:
-        """Duties to zero at once, mission aborted, event; latched until `reset`."""
+    def trigger_estop(
+        self,
+        t_s: float,
+        message: str,
+        *,
+        wheel: str = "",
+        reason: str = "",
+        evidence: dict[str, float | None] | None = None,
+    ) -> None:
+        """Duties to zero at once, mission aborted, event; latched until `reset`.
+
+        `evidence`: what an overload trip was decided on (`LoadEvidence`), in the event."""
         if self.system.mode is Mode.ESTOP:
             return
         self._sys.set_mode(Mode.ESTOP, message)
@@ -431,7 +447,8 @@ class Controller:
         self.drive.send_duties(self._zero_duty, t_s)
         self.jog.halt()
         self.mission.abort(t_s, f"emergency stop: {message}", quiet=True)
-        self.emit("estop", t_s, wheel=wheel, reason=reason or "operator", message=message)
+        more = {} if evidence is None else {"evidence": evidence}
+        self.emit("estop", t_s, wheel=wheel, reason=reason or "operator", message=message, **more)
 
     def reset(self, t_s: float) -> None:
         """Leave the e-stop: clear the latch, targets where the wheels are, controllers fresh."""

@@ -27,6 +27,22 @@ _EPS_S = 1e-9  # float sums of dt reach time_s a hair early or late; treat as re
 
 
 @dataclass(frozen=True)
+class LoadEvidence:
+    """What a load or stall trip was decided on, for the e-stop's event: the means over time_s
+    of the tripped wheel's filtered currents, and how much history the estimate had."""
+
+    sensor_a: float  # the motor-current sensor [A]
+    model_a: float  # the amplifier model's current, (V - k N w) / R [A]; NaN without duties
+    explained_a: float  # what the measured motion needs [A]
+    speed_rad_s: float  # the wheel's filtered speed at the trip
+    history_s: float  # world time since the estimate's history began (or began again)
+
+    def as_dict(self) -> dict[str, float | None]:
+        """JSON-ready (NaN as None)."""
+        return {k: (v if v == v else None) for k, v in vars(self).items()}
+
+
+@dataclass(frozen=True)
 class OverloadTrip:
     """Why the e-stop fired."""
 
@@ -36,6 +52,7 @@ class OverloadTrip:
     value: float  # what was above its limit: following error [rad], current or load current [A]
     limit: float
     held_s: float  # how long it was above
+    evidence: LoadEvidence | None = None  # for a load or stall trip
 
     @property
     def message(self) -> str:
@@ -449,6 +466,22 @@ class OverloadMonitor:
             return None
         return self._latch(following_error_rad, current_a)
 
+    def _evidence(self, w: int) -> LoadEvidence:
+        """The tripped wheel's mean currents over time_s (broken samples left out)."""
+
+        def mean(values: list[float]) -> float:
+            good = [v for v in values if v == v]
+            return sum(good) / len(good) if good else math.nan
+
+        hist = self._load_hist[w]
+        return LoadEvidence(
+            sensor_a=mean([h[0] for h in hist]),
+            model_a=mean([h[1] for h in hist]),
+            explained_a=mean([h[2] for h in hist]),
+            speed_rad_s=self.speed_rad_s[w],
+            history_s=self._filled * self.sample_s,
+        )
+
     def _restart(self) -> None:
         """Start the estimate's history again (its load timers with it): nothing is known of
         what happened in a gap longer than the window."""
@@ -511,6 +544,7 @@ class OverloadMonitor:
             for w, held_s in enumerate(timers):
                 if not (held_s >= trip_s and held_s > 0.0):
                     continue
+                evidence = None
                 if r == 0:
                     reason = "following_error"
                     value, limit = abs(float(following_error_rad[w])), c.following_error_limit_rad
@@ -521,6 +555,7 @@ class OverloadMonitor:
                     turning = abs(self.speed_rad_s[w]) >= c.stall_speed_rad_s
                     reason = "load" if turning else "stall"
                     value, limit = self.mean_load_a[w], c.load_current_limit_a
+                    evidence = self._evidence(w)
                 self._trip = OverloadTrip(
                     wheel=self.wheel_names[w],
                     wheel_index=w,
@@ -528,6 +563,7 @@ class OverloadMonitor:
                     value=value,
                     limit=float(limit),
                     held_s=held_s,
+                    evidence=evidence,
                 )
                 return self._trip
         return None

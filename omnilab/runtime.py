@@ -737,20 +737,68 @@ def _set_timer_slack(ns: int) -> bool:
         return False
 
 
+OTHER_THREADS_NICE = -20  # the host's normal threads while its tick thread is real-time
+
+
+def _nothing() -> None:
+    return None
+
+
+def _raise_other_threads(nice: int) -> tuple[Callable[[], None], str]:
+    """Set every other thread of this process, and through inheritance the threads they start
+    later, to `nice`; returns how to undo it and a few words on what happened.
+
+    Linux keeps a nice value per thread (setpriority with a thread id acts on that thread
+    only); a thread that cannot be raised (no CAP_SYS_NICE, a thread gone meanwhile) is left
+    as it was.
+    """
+    me = threading.get_native_id()
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return _nothing, "other threads left at their priority (no /proc/self/task)"
+    old: dict[int, int] = {}
+    refused = 0
+    for tid in tids:
+        if tid == me:
+            continue
+        try:
+            was = os.getpriority(os.PRIO_PROCESS, tid)
+            os.setpriority(os.PRIO_PROCESS, tid, nice)
+        except OSError:
+            refused += 1
+            continue
+        old[tid] = was
+
+    def undo() -> None:
+        for tid, was in old.items():
+            with contextlib.suppress(OSError):
+                os.setpriority(os.PRIO_PROCESS, tid, was)
+
+    said = f"its {len(old)} other threads at nice {nice}"
+    return undo, said + (f" ({refused} refused)" if refused else "")
+
+
 def enter_realtime(priority: int) -> tuple[Callable[[], None], str]:
     """SCHED_FIFO at `priority` for the calling thread only; returns how to undo it.
 
     Only the tick thread asks: Zenoh's threads and any thread started later by the tick thread
-    (SCHED_RESET_ON_FORK) stay at normal priority, so no real-time thread ever waits for a
-    normal one to give back the GIL for long; the interpreter's switch interval is cut to
-    `REALTIME_SWITCH_INTERVAL_S` so that a thread holding the GIL hands it over soon. Without
-    root, CAP_SYS_NICE or an rtprio limit (or with OMNILAB_NO_REALTIME set) the thread runs at
-    normal priority with a 1 ns timer slack. The message says which happened.
+    (SCHED_RESET_ON_FORK) stay at normal priority, so a real-time thread never spins the CPU
+    away from them; the interpreter's switch interval is cut to `REALTIME_SWITCH_INTERVAL_S` so
+    that a thread holding the GIL hands it over soon. Handing it over needs a CPU, though: a
+    normal thread that holds the GIL when the tick wakes and is preempted by a CPU-bound
+    neighbour keeps the tick waiting for that neighbour's time slice (beside two busy
+    processes the world missed ticks by 50-100 ms, 95 times in 40 s). So the process's other
+    threads get the highest normal weight, nice `OTHER_THREADS_NICE` (`_raise_other_threads`):
+    still not real-time, but first in line for a CPU among normal threads. Without root,
+    CAP_SYS_NICE or an rtprio limit (or with OMNILAB_NO_REALTIME set) the thread runs at normal
+    priority with a 1 ns timer slack. The message says which happened.
     """
     old_interval = sys.getswitchinterval()
     sys.setswitchinterval(min(old_interval, REALTIME_SWITCH_INTERVAL_S))
     _set_timer_slack(1)
     policy = None
+    undo_nice: Callable[[], None] = _nothing
     if os.environ.get("OMNILAB_NO_REALTIME"):
         status = "real-time scheduling disabled by OMNILAB_NO_REALTIME (timer slack 1 ns)"
     else:
@@ -762,6 +810,8 @@ def enter_realtime(priority: int) -> tuple[Callable[[], None], str]:
                 os.sched_param(priority),
             )
             status = f"tick thread at SCHED_FIFO priority {priority}"
+            undo_nice, raised = _raise_other_threads(OTHER_THREADS_NICE)
+            status += f", {raised}"
         except (AttributeError, PermissionError, OSError) as exc:
             policy = None
             status = (
@@ -771,6 +821,7 @@ def enter_realtime(priority: int) -> tuple[Callable[[], None], str]:
 
     def restore() -> None:
         sys.setswitchinterval(old_interval)
+        undo_nice()
         if policy is not None:
             with contextlib.suppress(OSError):
                 os.sched_setscheduler(0, policy[0], policy[1])

@@ -270,6 +270,16 @@ def test_a_held_wheel_with_the_pids_current_trips_as_a_stall_within_time_s_and_t
     assert trip.limit == ov.load_current_limit_a
     assert ov.time_s <= feed.trip_t <= ov.time_s + 2 * ov.window_s + 0.010 + 1e-9
     assert "w2" in trip.message and "stalled" in trip.message and "2 A" in trip.message
+    # The event says what the trip was decided on: the sensor's 2.0 A, the model's
+    # (V - k N w) / R = R i / R = 2.0 A at w = 0, nothing explained (nothing moves), and a
+    # history as long as the run (one sample per tick, never restarted).
+    ev = trip.evidence
+    assert ev is not None
+    assert ev.sensor_a == pytest.approx(2.0, abs=1e-9)
+    assert ev.model_a == pytest.approx(2.0, abs=1e-9)
+    assert ev.explained_a == pytest.approx(0.0, abs=1e-9) and ev.speed_rad_s == 0.0
+    assert ev.history_s == pytest.approx(feed.trip_t, abs=1e-9)
+    assert ev.as_dict()["sensor_a"] == pytest.approx(2.0, abs=1e-9)
 
 
 def test_a_held_wheel_at_full_duty_trips_the_motor_protection_at_time_s(

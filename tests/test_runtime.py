@@ -358,6 +358,61 @@ def test_realtime_run_gives_the_policy_back():
     assert os.sched_getscheduler(0) == before
 
 
+def test_realtime_run_puts_the_other_threads_first_among_normal_ones_and_back_after():
+    # A normal thread holding the GIL when the tick wakes must get a CPU back at once, not after
+    # a CPU-bound neighbour's slice: while the tick thread is real-time, the process's other
+    # threads run at the highest normal weight (nice -20), and so do the threads they start.
+    import os
+
+    from omnilab.runtime import OTHER_THREADS_NICE
+
+    go, done = threading.Event(), threading.Event()
+    tids: dict[str, int] = {}
+
+    def child() -> None:
+        tids["child"] = threading.get_native_id()
+        done.wait(5.0)
+
+    def other() -> None:
+        tids["other"] = threading.get_native_id()
+        go.wait(5.0)  # started before the run; starts its own thread during it
+        started = threading.Thread(target=child)
+        started.start()
+        started.join(6.0)
+
+    thread = threading.Thread(target=other)
+    thread.start()
+    seen: dict[str, int] = {}
+
+    def task(tick: object) -> None:
+        if "other" not in seen:
+            seen["other"] = os.getpriority(os.PRIO_PROCESS, tids["other"])
+            seen["tick"] = os.getpriority(os.PRIO_PROCESS, 0)
+            go.set()
+        elif "child" in tids and "child" not in seen:
+            seen["child"] = os.getpriority(os.PRIO_PROCESS, tids["child"])
+
+    while "other" not in tids:
+        time.sleep(0.001)
+    before = os.getpriority(os.PRIO_PROCESS, tids["other"])
+    sched = Scheduler(WallClock(), 0.001)
+    sched.add_periodic("t", 0.001, task, priority=1)
+    try:
+        sched.run(until=lambda: "child" in seen, duration_s=3.0, realtime_priority=10)
+        after = os.getpriority(os.PRIO_PROCESS, tids["other"])
+    finally:
+        _unwatch_gc()
+        go.set()
+        done.set()
+        thread.join(6.0)
+    assert after == before  # given back with the policy
+    if "SCHED_FIFO" not in sched.stats.realtime or "without" in sched.stats.realtime:
+        assert seen["other"] == before, sched.stats.realtime  # no real-time: nothing raised
+        return
+    assert f"other threads at nice {OTHER_THREADS_NICE}" in sched.stats.realtime
+    assert seen == {"other": OTHER_THREADS_NICE, "child": OTHER_THREADS_NICE, "tick": before}
+
+
 def _unwatch_gc() -> None:
     """Undo a real-time run's heap freeze in the test process (a host does it once, for good)."""
     import gc

@@ -237,6 +237,13 @@ def test_driving_blind_into_a_wall_trips_the_overload_estop_which_stays_latched(
     assert estop["wheel"] in wheels and estop["wheel"] in estop["message"], estop
     # On the default floor the tyres slip at their grip: current the motion does not explain.
     assert estop["reason"] == "load", estop
+    # The event carries what the trip was decided on: a sensed current above the limit, little
+    # of it explained by a body at the wall (the steady slip's 2.97 A, 0.07 A explained; the
+    # mean over time_s includes the spin-up), the history at least the window and time_s.
+    ev = estop["evidence"]
+    limit_a, ov = stack.robot.overload.load_current_limit_a, stack.robot.overload
+    assert abs(ev["sensor_a"]) - max(0.0, abs(ev["explained_a"])) > limit_a, ev
+    assert ev["history_s"] >= 2 * ov.window_s + ov.time_s - 0.011, ev
     stack.settle()
     time.sleep(0.5)  # the latch must hold across time, not just be observed once
     assert stack.status()["mode"] == "estop"
