@@ -472,6 +472,10 @@ class Controller:
         if self.system.mode is not mode or self.system.mode_reason != reason:
             self._sys.set_mode(mode, reason)
 
+    def anchor_targets(self) -> None:
+        """The wheels' targets where they are measured (a replan starts there)."""
+        self.servo.anchor_targets()
+
     def set_pose(self, pose: Pose2D) -> None:
         """Set the odometer ('set pose' of the menu); wheel targets are unaffected."""
         self.servo.set_pose(pose)

@@ -86,6 +86,8 @@ class MissionPorts(Protocol):
 
     def set_pose(self, pose: Pose2D) -> None: ...
 
+    def anchor_targets(self) -> None: ...
+
     def invalidate_sensor(self, index: int) -> None: ...
 
 
@@ -546,6 +548,9 @@ class MissionRunner:
             self._fail(t_s, f"cannot replan after the pause: {exc}")
             return
         self.replans += 1
+        # The rest starts at the odometer pose: the wheels' targets must too, or whatever the
+        # servo still lags (a landing's tail) is carried to the end of the task.
+        self.c.anchor_targets()
         self.c.emit(
             "replan",
             t_s,

@@ -188,6 +188,13 @@ class ServoLoop:
             for c, q in zip(self.controllers, self._previous, strict=True):
                 c.reset(q)
 
+    def anchor_targets(self) -> None:
+        """Targets to the measured angles, the controllers' state kept: a plan made from the
+        odometer pose (a replan) must start where the targets are, or the following error of
+        that moment stays in the targets as an offset to the end (1.4 mm after a drive hold)."""
+        if self._previous is not None:
+            self._targets = self._previous
+
     def land(self, velocities_rad_s: Sequence[float], ramp_s: float) -> None:
         """Enable at the measured angles with targets moving at `velocities_rad_s` [rad/s],
         all slowed together to rest over `ramp_s` [s] (the caller derives it from the body's

@@ -273,6 +273,40 @@ def _peak_decel_m_s2(rig: Rig, seconds: float) -> float:
     return max((a - b) / 0.005 for a, b in zip(speeds[:-5], speeds[5:], strict=True))
 
 
+ARC_TRANSLATE = (Path(__file__).parent.parent / "examples" / "arc_translate.task").read_text()
+
+
+@pytest.mark.parametrize("at_s", [0.3, 2.0, 3.5])
+def test_a_hold_mid_arc_leaves_no_offset_in_where_the_mission_ends(
+    robot: Robot, at_s: float
+) -> None:
+    # examples/arc_translate.task: an arc to (1, 1), wait, a relative arc to (2, 0). The arc is
+    # replanned after the hold from the odometer pose to its own end, and the relative arc
+    # starts where the robot is after the wait, so a hold must not change where the mission
+    # ends. It did, by 1.3-1.8 mm (more than the 1 mm tests/test_run_headless.py allows): the
+    # wheels' targets, left where the landing put them, were moved on by the replanned rest
+    # from the odometer pose, which lagged them by the servo's following error of that moment.
+    # The same mission without the hold ends at the reference below; with it, within the
+    # servo's settling of the in-position wait (0.01-0.02 mm seen), allowed 0.2 mm.
+    def end_pose(hold_at_s: float | None) -> tuple[float, float]:
+        rig, _ = quiet_rig(robot, sonar_period_s=0.05)  # the empty room: clear ahead
+        rig.run(0.1)
+        rig.start(ARC_TRANSLATE)
+        if hold_at_s is not None:
+            rig.run(hold_at_s)
+            _ipc1_away(rig, 45)  # 45 world steps > the 20 ms drive timeout here: a hold
+        assert rig.run(30.0, rig.mission_over) and rig.c.mission.phase.value == "done"
+        assert len(events(rig, "drive_lost")) == (0 if hold_at_s is None else 1)
+        assert len(events(rig, "replan")) == (0 if hold_at_s is None else 1)
+        pose = rig.c.system.pose
+        return pose.x_m, pose.y_m
+
+    reference = end_pose(None)
+    assert math.hypot(reference[0] - 2.0, reference[1]) < 0.001  # the plan's end, settled
+    held = end_pose(at_s)
+    assert math.hypot(held[0] - reference[0], held[1] - reference[1]) < 0.0002, (held, reference)
+
+
 @pytest.mark.parametrize("spell", ["world frozen", "ipc1 away"])
 def test_a_hold_at_cruise_lands_within_the_braking_limit_and_ends_on_target(
     robot: Robot, spell: str
