@@ -330,7 +330,11 @@ class Controller:
         ):
             if not self.drive_lost:
                 if away:  # the spell began at the state before this late one
-                    self._drive_lost(tick.t, "ipc1 late", since=previous_state_t)
+                    # Away on IPC-1's clock too, or did the world run its steps in a burst (a
+                    # stalled world catching up its time line) between two of IPC-1's ticks?
+                    ipc1_gap_s = now - previous_state_t
+                    why = "ipc1 late" if ipc1_gap_s >= self.drive_timeout_s else "world ahead"
+                    self._drive_lost(tick.t, why, since=previous_state_t)
                 else:
                     self._drive_lost(tick.t, "no state", since=self._last_state_t)
             self._states_in_hold = 1 if away else 0  # a late state is the first of the two
@@ -391,7 +395,9 @@ class Controller:
     def _drive_lost(self, t_s: float, why: str, *, since: float) -> None:
         """No drive state used for drive_timeout_s: hold (zero duties, jog halted), say so.
 
-        `why`: "no state" (the bus was quiet) or "ipc1 late" (IPC-1 was away, the world ran on);
+        `why`: "no state" (the bus was quiet), "ipc1 late" (IPC-1 was away, the world ran on) or
+        "world ahead" (the world ran that much world time in a burst between two ticks of
+        IPC-1, catching up after a stall of its own: the robot ran on the last duties as well);
         `since`: IPC-1's clock time of the last state before the spell.
         """
         self.drive_lost = True

@@ -254,13 +254,19 @@ def _world_frozen(rig: Rig, drive: QuietDrive, ms: int) -> None:
     drive.quiet = False
 
 
-def _ipc1_away(rig: Rig, ms: int) -> None:
-    """IPC-1 descheduled: the world runs on with the last duties (its 50 ms watchdog not
-    reached), then IPC-1's scheduler finds itself late (catch-up or resync, as on a real clock)."""
+def _world_ahead(rig: Rig, ms: int) -> None:
+    """The world runs `ms` steps on the last duties between two of IPC-1's ticks: a stalled
+    world catching up its time line in a burst (its scheduler does, up to 0.5 s)."""
     for _ in range(ms):
         rig.plant.step(rig.dt)
         rig.seq += 1
         rig.drive.state = rig.plant.drive_state(rig.seq, rig.seq, False)
+
+
+def _ipc1_away(rig: Rig, ms: int) -> None:
+    """IPC-1 descheduled: the world runs on with the last duties (its 50 ms watchdog not
+    reached), then IPC-1's scheduler finds itself late (catch-up or resync, as on a real clock)."""
+    _world_ahead(rig, ms)
     rig.clock.advance(ms * rig.dt)
 
 
@@ -307,7 +313,7 @@ def test_a_hold_mid_arc_leaves_no_offset_in_where_the_mission_ends(
     assert math.hypot(held[0] - reference[0], held[1] - reference[1]) < 0.0002, (held, reference)
 
 
-@pytest.mark.parametrize("spell", ["world frozen", "ipc1 away"])
+@pytest.mark.parametrize("spell", ["world frozen", "ipc1 away", "world ahead"])
 def test_a_hold_at_cruise_lands_within_the_braking_limit_and_ends_on_target(
     robot: Robot, spell: str
 ) -> None:
@@ -321,11 +327,16 @@ def test_a_hold_at_cruise_lands_within_the_braking_limit_and_ends_on_target(
     rig, drive = _cruise(robot)
     if spell == "world frozen":
         _world_frozen(rig, drive, 50)
-    else:
+    elif spell == "ipc1 away":
         _ipc1_away(rig, 50)
+    else:
+        _world_ahead(rig, 50)
     assert _peak_decel_m_s2(rig, 0.5) < 2.0
     (lost,) = events(rig, "drive_lost")
-    assert lost["why"] == ("no state" if spell == "world frozen" else "ipc1 late")
+    # Which way round it was: no state on IPC-1's clock; 50 ms of world time between two states
+    # and as long on IPC-1's clock; or only in world time (IPC-1 on time, 1 ms between them).
+    why = {"world frozen": "no state", "ipc1 away": "ipc1 late", "world ahead": "world ahead"}
+    assert lost["why"] == why[spell]
     (back,) = events(rig, "drive_back")
     # It landed from the speed it had: 0.3 m/s along x is 0.3 cos(30) / 0.05 = 5.2 rad/s on
     # the wheels at 60 and 300 deg, none on the one at 180 deg (it rolls on its rollers).
