@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: run test test-busy lint typecheck unit bench fuzz clean tools
+.PHONY: run test test-busy lint typecheck unit bench fuzz clean tools kernels
 
 # The console's end-to-end test drives `omnilab up` in tmux, as a person would; install it from
 # the system's packages if it is missing (as root, e.g. in CI), or say how.
@@ -23,7 +23,19 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-run: $(STAMP)
+# The 1 ms paths' modules compiled by mypyc in place (omnilab/kernels.py), again whenever one of
+# them changes; without a C compiler the pure modules run (the build says so and does not fail).
+KERNEL_SOURCES := omnilab/geometry.py ipc1_control/kinematics.py ipc1_control/servo_loop.py \
+	ipc1_control/overload.py sim/motor.py sim/plant.py
+KSTAMP := $(VENV)/.kernels-stamp
+$(KSTAMP): $(STAMP) $(KERNEL_SOURCES) omnilab/kernels.py
+	$(BIN)/python -c 'import sys, omnilab.kernels as k; sys.exit(k.main(["build"]))' \
+	  || echo "(the pure Python modules run)"
+	touch $(KSTAMP)
+
+kernels: $(KSTAMP)
+
+run: $(STAMP) $(KSTAMP)
 	$(BIN)/omnilab up
 
 lint: $(STAMP)
@@ -34,20 +46,20 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-unit: $(STAMP) tools
+unit: $(STAMP) $(KSTAMP) tools
 	$(BIN)/pytest $(PYTEST_ARGS)
 
 test: lint typecheck unit
 
 # The unit step of `make test` with one CPU-bound process beside it (issue #11: the suite must
 # pass on a loaded 2-core machine too). The hog starts first and is killed on any exit (trap).
-test-busy: $(STAMP) tools
+test-busy: $(STAMP) $(KSTAMP) tools
 	@$(BIN)/python -c "while True: pass" & hog=$$!; \
 	trap 'kill $$hog 2>/dev/null || true' EXIT; trap 'exit 130' INT TERM HUP; \
 	echo "make test-busy: CPU-bound process $$hog beside the tests"; \
 	$(BIN)/pytest $(PYTEST_ARGS)
 
-bench: $(STAMP)
+bench: $(STAMP) $(KSTAMP)
 	$(BIN)/python -m bench
 
 # Coverage-guided fuzzing of the serial line's receive side (fuzz/serial_rx.py) for FUZZ_S
@@ -59,4 +71,5 @@ fuzz: $(STAMP)
 	$(BIN)/python -m fuzz serial_rx .fuzz-scratch fuzz/corpus/serial_rx -max_total_time=$(FUZZ_S)
 
 clean:
+	test ! -x $(BIN)/python || $(BIN)/python -c 'import omnilab.kernels as k; k.main(["clean"])'
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache .fuzz-scratch

@@ -28,6 +28,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from omnilab import kernels
 from omnilab.robot import load_robot
 from omnilab.runtime import Scheduler, Tick
 from omnilab_app.virtual import VirtualRun, run_virtual
@@ -152,8 +153,11 @@ def main() -> None:
         "speedup": s,
         "target_speedup": TARGET_SPEEDUP,
         "breakdown": b,
+        "kernels": kernels.in_use(),  # compiled (make kernels) or pure, as this run imported
     }
     print(f"mission {result['mission']}, load average {load:.2f} on {os.cpu_count()} cores")
+    used = sorted(set(result["kernels"].values()))
+    print(f"kernels: {', '.join(used) or 'none imported'} ({len(result['kernels'])} modules)")
     print(
         f"speed-up {s['speedup_wall']:.1f}x real time (the run's own line), "
         f"{s['speedup_cpu']:.1f}x per CPU second (target >= {TARGET_SPEEDUP:g}x): "

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from operator import mul
 
 import numpy as np
@@ -39,7 +39,8 @@ class LoadEvidence:
 
     def as_dict(self) -> dict[str, float | None]:
         """JSON-ready (NaN as None)."""
-        return {k: (v if v == v else None) for k, v in vars(self).items()}
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return {k: (v if v == v else None) for k, v in values.items()}
 
 
 @dataclass(frozen=True)
@@ -146,12 +147,12 @@ def _floats(values: Sequence[float] | np.ndarray) -> Sequence[float]:
 
 def _span_sum(ring: list[float], start: int, count: int) -> float:
     """Sum of `count` ring entries from index `start` on (indices taken modulo the length)."""
-    n = len(ring)
+    n = len(ring)  # (sums start at 0.0: compiled, an empty slice's int 0 is a type error)
     start %= n
     end = start + count
     if end <= n:
-        return sum(ring[start:end])
-    return sum(ring[start:]) + sum(ring[: end - n])
+        return sum(ring[start:end], 0.0)
+    return sum(ring[start:], 0.0) + sum(ring[: end - n], 0.0)
 
 
 def _mean_load(history: Sequence[tuple[float, float, float]]) -> float:

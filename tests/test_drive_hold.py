@@ -129,20 +129,31 @@ def test_late_ticks_back_to_back_or_a_clock_gap_alone_are_no_hold(robot: Robot) 
     assert not events(rig, "drive_lost")
 
 
+class CountingMonitor:
+    """The overload monitor, its `update` calls counted (a wrapper: a compiled kernel's
+    methods cannot be replaced on the instance)."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.calls = [0]
+
+    def update(self, *args: Any, **kwargs: Any) -> Any:
+        self.calls[0] += 1
+        return self.inner.update(*args, **kwargs)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+
 def test_hold_then_back_resyncs_to_where_a_push_moved_the_wheels(robot: Robot) -> None:
     rig, drive = quiet_rig(robot)
     rig.run(0.2)
     drive.quiet = True
     rig.run(0.025)  # hold from the 20th tick
     assert rig.c.drive_lost
-    calls = [0]
-    update = rig.c.overload.update
-
-    def counting(*args: Any, **kwargs: Any) -> Any:
-        calls[0] += 1
-        return update(*args, **kwargs)
-
-    rig.c.overload.update = counting  # type: ignore[method-assign]
+    counting = CountingMonitor(rig.c.overload)
+    rig.c.overload = counting  # type: ignore[assignment]
+    calls = counting.calls
     # While nobody measures, something shoves the robot 0.2 m/s forward (4 N s on 20 kg).
     rig.plant.push(4.0, 0.0, 0.0)
     n_before = len(drive.duties)

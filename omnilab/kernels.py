@@ -1,0 +1,200 @@
+"""Compiled kernels: the pure-Python modules of the 1 ms paths, compiled by mypyc where it can.
+
+The modules in `MODULES` are plain typed Python and stay the source and the reference. `make
+kernels` (part of the Makefile's set-up: `omnilab.kernels.main(["build"])`) compiles those same
+files with mypyc (it ships with mypy) into extension modules beside them, which Python imports
+before the .py:
+the servo's tick, the odometer, the overload check and the world's plant step then cost about
+two thirds of their interpreted price (the virtual square ran 1.45-1.6 times faster).
+
+A compiled module is used only while it is what its source says: the build writes the SHA-256
+of each source it compiled to `MANIFEST`, and `KernelGuard` (a meta-path finder that `omnilab`,
+`ipc1_control` and `sim` install on import) imports the pure source instead when the source has
+changed since (with one warning naming the module), when there is no extension, or when
+OMNILAB_PURE=1 asks for the reference. No C compiler, no mypyc: the build says so and the pure
+modules run, with the same results (tests/test_kernels.py holds the two to the same bytes).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import json
+import os
+import shutil
+import subprocess
+import sys
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from types import ModuleType
+
+# The hot paths of a tick, in dependency order. ipc1_control.servo is left out: its parameter
+# dataclasses' Literal annotations, which the schema loader reads, do not survive compilation.
+MODULES = (
+    "omnilab.geometry",
+    "ipc1_control.kinematics",
+    "ipc1_control.servo_loop",
+    "ipc1_control.overload",
+    "sim.motor",
+    "sim.plant",
+)
+ROOT = Path(__file__).resolve().parent.parent  # the checkout: each module's source is under it
+MANIFEST = Path(__file__).resolve().with_name("kernels.json")  # written by build(), not in git
+PURE_ENV = "OMNILAB_PURE"
+
+
+def source_path(name: str) -> Path:
+    return ROOT.joinpath(*name.split(".")).with_suffix(".py")
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _extensions(source: Path) -> list[Path]:
+    """The compiled module beside `source` (one per extension suffix that exists)."""
+    return [
+        source.with_suffix(suffix)
+        for suffix in importlib.machinery.EXTENSION_SUFFIXES
+        if source.with_suffix(suffix).exists()
+    ]
+
+
+def _manifest() -> dict[str, str]:
+    try:
+        data = json.loads(MANIFEST.read_text())
+    except (OSError, ValueError):
+        return {}
+    return {str(k): str(v) for k, v in data.items()} if isinstance(data, dict) else {}
+
+
+def status() -> dict[str, str]:
+    """Per module: "compiled" (its extension is what its source says), "stale" (the source
+    changed since the build), "pure" (no extension built) or "pure by OMNILAB_PURE"."""
+    manifest = _manifest()
+    out = {}
+    for name in MODULES:
+        source = source_path(name)
+        if os.environ.get(PURE_ENV):
+            out[name] = f"pure by {PURE_ENV}"
+        elif not _extensions(source):
+            out[name] = "pure"
+        elif manifest.get(name) != _digest(source):
+            out[name] = "stale"
+        else:
+            out[name] = "compiled"
+    return out
+
+
+def in_use() -> dict[str, str]:
+    """Per module already imported: "compiled" or "pure", by what was actually loaded."""
+    out = {}
+    for name in MODULES:
+        module: ModuleType | None = sys.modules.get(name)
+        if module is not None:
+            origin = str(getattr(module, "__file__", "") or "")
+            out[name] = "pure" if origin.endswith(".py") else "compiled"
+    return out
+
+
+class KernelGuard(importlib.abc.MetaPathFinder):
+    """Imports the pure source of a module in `MODULES` unless its extension is current."""
+
+    def __init__(self) -> None:
+        self._warned: set[str] = set()
+        self._status: dict[str, str] | None = None
+
+    def find_spec(
+        self,
+        fullname: str,
+        path: Sequence[str] | None,
+        target: ModuleType | None = None,
+    ) -> importlib.machinery.ModuleSpec | None:
+        if fullname not in MODULES:
+            return None
+        if self._status is None:
+            self._status = status()
+        state = self._status.get(fullname, "pure")
+        if state == "compiled":
+            return None  # the normal path finder: extensions come before sources
+        source = source_path(fullname)
+        if state == "stale" and fullname not in self._warned:
+            self._warned.add(fullname)
+            warnings.warn(
+                f"{fullname}: its compiled kernel was built from another version of {source}; "
+                "running the pure source (`make kernels` builds it again)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+        loader = importlib.machinery.SourceFileLoader(fullname, str(source))
+        return importlib.util.spec_from_file_location(fullname, source, loader=loader)
+
+
+def install() -> None:
+    """Put the guard first on the meta path, once per interpreter."""
+    if not any(isinstance(f, KernelGuard) for f in sys.meta_path):
+        sys.meta_path.insert(0, KernelGuard())
+
+
+def build(modules: Sequence[str] = MODULES) -> int:
+    """Compile `modules` in place with mypyc and write the manifest; 0 also when there is
+    nothing to compile with (the pure modules run), 1 when the compiler failed."""
+    compiler = os.environ.get("CC") or "cc"
+    if shutil.which(compiler) is None and shutil.which("gcc") is None:
+        print("omnilab kernels: no C compiler here; the pure Python modules run")
+        return 0
+    if importlib.util.find_spec("mypyc") is None:
+        print("omnilab kernels: mypyc is not installed (it comes with mypy); pure Python runs")
+        return 0
+    sources = [str(source_path(name).relative_to(ROOT)) for name in modules]
+    digests = {name: _digest(source_path(name)) for name in modules}
+    script = (
+        "import sys\n"
+        "from setuptools import setup\n"
+        "from mypyc.build import mypycify\n"
+        "setup(name='omnilab-kernels', ext_modules=mypycify(sys.argv[1:], separate=True,"
+        " opt_level='3'), script_args=['build_ext', '--inplace', '--build-temp',"
+        " 'build/kernels', '--build-lib', 'build/kernels'])\n"
+    )
+    MANIFEST.unlink(missing_ok=True)  # no half-built set is ever taken for current
+    done = subprocess.run(
+        [sys.executable, "-c", script, *sources],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if done.returncode != 0:
+        tail = (done.stderr or done.stdout).strip().splitlines()[-5:]
+        print("omnilab kernels: mypyc failed; the pure Python modules run\n  " + "\n  ".join(tail))
+        return 1
+    MANIFEST.write_text(json.dumps(digests, indent=2) + "\n")
+    print(f"omnilab kernels: compiled {', '.join(modules)}")
+    return 0
+
+
+def clean() -> None:
+    """Remove the compiled modules and the manifest (the pure sources run)."""
+    MANIFEST.unlink(missing_ok=True)
+    for name in MODULES:
+        source = source_path(name)
+        for ext in _extensions(source):
+            ext.unlink()
+        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+            source.with_name(source.stem + "__mypyc" + suffix).unlink(missing_ok=True)
+
+
+def main(argv: Sequence[str]) -> int:
+    """`build`, `clean` or `status` (the Makefile calls this through `python -c`: `-m` would
+    run this module a second time, beside the copy `omnilab` imported)."""
+    command = list(argv[:1]) or ["status"]
+    if command == ["build"]:
+        return build()
+    if command == ["clean"]:
+        clean()
+        return 0
+    print(json.dumps(status(), indent=2))
+    return 0
