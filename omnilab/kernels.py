@@ -13,6 +13,9 @@ of each source it compiled to `MANIFEST`, and `KernelGuard` (a meta-path finder 
 changed since (with one warning naming the module), when there is no extension, or when
 OMNILAB_PURE=1 asks for the reference. No C compiler, no mypyc: the build says so and the pure
 modules run, with the same results (tests/test_kernels.py holds the two to the same bytes).
+
+A compiled class is a native class: interpreted code cannot subclass it, nor replace a method on
+an instance (wrap it instead). Code that must do either runs with OMNILAB_PURE=1.
 """
 
 from __future__ import annotations
