@@ -646,11 +646,14 @@ class Scheduler:
             behind = int((done - deadline) / self.tick_s)
             if behind > self.max_catchup_ticks:
                 # Too far behind to catch up: restart the time line from now, keep tick indices.
-                # The ticks given up are missed deadlines too: count them as overruns.
+                # The deadlines given up are missed too: count them as overruns. `behind`
+                # deadlines have passed by now; the next tick runs now, on the new time line,
+                # in the place of the last of them: behind - 1 are never run, so that ticks run
+                # plus ticks skipped is the deadlines a window held.
                 self._start = done - self._tick * self.tick_s
                 self.stats.resyncs += 1
-                self.stats.skipped_ticks += behind
-                self.stats.overruns += behind
+                self.stats.skipped_ticks += behind - 1
+                self.stats.overruns += behind - 1
         self._last_done = done
 
     def run(

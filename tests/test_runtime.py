@@ -293,11 +293,22 @@ def test_a_resync_counts_the_ticks_it_gives_up_as_overruns():
         "stall", 0.001, lambda t: clock.advance(0.5) if t.index == 2 else None, priority=1
     )
     sched.run(max_ticks=6)
-    # Tick 2 ends at 2 ms + 500 ms: 500 ticks behind its deadline, beyond the 20 it may catch
-    # up, so the time line restarts and those 500 ticks are never run: 500 missed deadlines,
-    # plus tick 2's own overrun.
-    assert sched.stats.skipped_ticks == 500
-    assert sched.stats.overruns == 501
+    # Tick 2 ends at 2 ms + 500 ms: the deadlines of ticks 3..502 have passed, beyond the 20
+    # it may catch up, so the time line restarts: tick 3 runs at once, at 502 ms, in the place
+    # of the last of them, and the other 499 are never run: 499 missed deadlines, plus tick
+    # 2's own overrun. So the ticks run and skipped add up to the deadlines of the span.
+    assert sched.stats.skipped_ticks == 499
+    assert sched.stats.overruns == 500
+    assert sched.deadline(3) == pytest.approx(0.502)
+    wall = Scheduler(clock, 0.001, max_catchup_ticks=20)  # a duration-bound run: 30 ms held
+    wall.add_periodic(
+        "stall", 0.001, lambda t: clock.advance(0.0297) if t.index == 100 else None, priority=1
+    )
+    wall.run(duration_s=1.0)
+    # 1000 deadlines in the second; tick 100 ends 29.7 ms past its deadline (behind 29): 28
+    # are given up, and the run, which ends at the second's end, runs 972 ticks.
+    assert wall.stats.skipped_ticks == 28
+    assert wall.stats.ticks + wall.stats.skipped_ticks == 1000
 
 
 def test_sparse_schedule_runs_only_ticks_with_work_on_the_same_grid():
