@@ -602,10 +602,11 @@ class Controller:
         if self.scheduler is None:
             self._send_report(part)
         else:
-            self.scheduler.offload.post("report", lambda: self._send_report(part))
+            counters = self.scheduler.stats.counters()  # this tick's counts, consistent
+            self.scheduler.offload.post("report", lambda: self._send_report(part, counters))
 
-    def _send_report(self, part: Ipc1Report) -> None:
-        snapshot = self._with_scheduler(part)
+    def _send_report(self, part: Ipc1Report, counters: dict[str, Any] | None = None) -> None:
+        snapshot = self._with_scheduler(part, counters)
         report = snapshot.to_dict()
         self.last_report = report
         self.publish_status(report)
@@ -616,14 +617,16 @@ class Controller:
         """The report: mode, task, pose, velocities, wheels, sonar, link, executive timing."""
         return self._with_scheduler(self._snapshot_of_bases(t_s))
 
-    def _with_scheduler(self, part: Ipc1Report) -> Ipc1Report:
+    def _with_scheduler(
+        self, part: Ipc1Report, counters: dict[str, Any] | None = None
+    ) -> Ipc1Report:
         """The report with its scheduler's figures, which the report task adds off the tick:
         percentiles of the last 4096 ticks (half the report's cost in the tick) mean the same
-        a few ticks later, and the counters only ever grow."""
+        a few ticks later; the counts are the tick's (`counters`), so they agree."""
         sched = self.scheduler
         if sched is None:
             return part
-        executive = {**sched.summary(), **part.executive}
+        executive = {**sched.summary(counters), **part.executive}
         return dataclasses.replace(part, executive=executive)
 
     def _snapshot_of_bases(self, t_s: float) -> Ipc1Report:

@@ -202,10 +202,11 @@ def run_ipc2(
 
         def status_task(tick: Tick) -> None:
             data = core_status(tick.t)  # in the tick: one consistent state; the rest off it
-            sched.offload.post("status", lambda: send_status(data))
+            counters = sched.stats.counters()
+            sched.offload.post("status", lambda: send_status(data, counters))
 
-        def send_status(data: dict[str, Any]) -> None:
-            with_scheduler(data)
+        def send_status(data: dict[str, Any], counters: dict[str, Any]) -> None:
+            with_scheduler(data, counters)
             link.send(data["link"])
             status_pub.put(json.dumps(data).encode())
 
@@ -215,9 +216,11 @@ def run_ipc2(
             data["link"] = link.snapshot()
             return data
 
-        def with_scheduler(data: dict[str, Any]) -> dict[str, Any]:
-            # percentiles of the last ticks and growing counters: the same a few ticks later
-            data["scheduler"] = sched.summary()
+        def with_scheduler(
+            data: dict[str, Any], counters: dict[str, Any] | None = None
+        ) -> dict[str, Any]:
+            # percentiles of the last ticks: the same a few ticks later; the tick's counts
+            data["scheduler"] = sched.summary(counters)
             return data
 
         def status(t: float) -> dict[str, Any]:

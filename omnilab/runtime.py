@@ -386,41 +386,56 @@ class TickStats:
         if lateness > self.late_max_s_total:
             self.late_max_s_total = lateness
 
-    def summary(self) -> dict[str, Any]:
-        """Recent lateness percentiles [s], overrun counts and the whole-run histogram."""
-        n = min(self.ticks, self.lateness_s.size)
+    def counters(self) -> dict[str, Any]:
+        """The counts as one tick left them: taken on the tick thread, they agree with each
+        other (every overrun blamed or skipped) when `summary` runs later on another thread."""
+        return {
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "resyncs": self.resyncs,
+            "skipped_ticks": self.skipped_ticks,
+            "task_errors": self.task_errors + self.offload_errors,
+            "overrun_blame": dict(self.overrun_blame),
+            "late_max_s_total": self.late_max_s_total,
+            "late_hist": list(self.late_hist),
+        }
+
+    def summary(self, counters: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Recent lateness percentiles [s], overrun counts and the whole-run histogram; the
+        counts from `counters` (a `counters()` of the tick thread) when given, else read now."""
+        c = self.counters() if counters is None else counters
+        n = min(c["ticks"], self.lateness_s.size)
         whole: dict[str, Any] = {
             "realtime": self.realtime,
             **(self.gc.summary() if self.gc is not None else {}),
-            "skipped_ticks": self.skipped_ticks,
-            "overrun_blame": dict(self.overrun_blame),
-            "late_max_s_total": self.late_max_s_total,
+            "skipped_ticks": c["skipped_ticks"],
+            "overrun_blame": c["overrun_blame"],
+            "late_max_s_total": c["late_max_s_total"],
             "late_hist_edges_us": list(LATE_EDGES_US),
-            "late_hist": list(self.late_hist),
+            "late_hist": c["late_hist"],
         }
+        counts = {"overruns": c["overruns"], "resyncs": c["resyncs"]}
         if n == 0:
             return {
                 "ticks": 0,
-                "overruns": self.overruns,
-                "resyncs": self.resyncs,
+                **counts,
                 "late_p50_s": 0.0,
                 "late_p99_s": 0.0,
                 "late_max_s": 0.0,
                 "busy_p99_s": 0.0,
-                "task_errors": self.task_errors + self.offload_errors,
+                "task_errors": c["task_errors"],
                 **whole,
             }
         late = self.lateness_s[:n]
         p50, p99 = linear_percentiles(late, (50.0, 99.0))
         return {
-            "ticks": self.ticks,
-            "overruns": self.overruns,
-            "resyncs": self.resyncs,
+            "ticks": c["ticks"],
+            **counts,
             "late_p50_s": float(p50),
             "late_p99_s": float(p99),
             "late_max_s": float(late.max()),
             "busy_p99_s": linear_percentiles(self.busy_s[:n], (99.0,))[0],
-            "task_errors": self.task_errors + self.offload_errors,
+            "task_errors": c["task_errors"],
             **whole,
         }
 
@@ -512,10 +527,10 @@ class Scheduler:
         """The index of the next tick to run."""
         return self._tick
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self, counters: dict[str, Any] | None = None) -> dict[str, Any]:
         """What a host's report says of its scheduler: `TickStats.summary()` and the task table.
         Fit to run off the tick (percentiles of recent ticks, counters that only grow)."""
-        return {**self.stats.summary(), "tasks": self.task_stats()}
+        return {**self.stats.summary(counters), "tasks": self.task_stats()}
 
     def task_stats(self) -> dict[str, dict[str, float]]:
         """Each task's runs, errors and worst wall time, and the offload worker's while it runs."""

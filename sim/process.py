@@ -451,11 +451,12 @@ def run_world(
 
         def sim_status(_tick: Tick) -> None:
             t_s, counters = core.plant.t, dict(vars(core.counters))
+            ticks = sched.stats.counters()  # this tick's counts: they agree with each other
 
             def send() -> None:  # off the tick: the scheduler's percentiles and the JSON
                 data = {
                     "t": t_s,
-                    "scheduler": sched.stats.summary(),
+                    "scheduler": sched.stats.summary(ticks),
                     "counters": counters,
                     "drive_bus": drive.name,
                     "drive_torn_reads": drive.torn_reads,

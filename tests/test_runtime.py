@@ -519,3 +519,24 @@ def test_linear_percentiles_are_numpys_bit_for_bit(
     assert linear_percentiles(values, percents) == [
         float(v) for v in np.percentile(values, percents)
     ]
+
+
+def test_a_summary_off_the_tick_reports_the_counts_one_tick_left():
+    # A host's report takes the scheduler's counts on the tick thread and builds the rest on its
+    # offload worker; the tick goes on meanwhile. The counts it reports must be the tick's own,
+    # so that every overrun in them is blamed (or skipped by a resync): read later, one more
+    # overrun had been counted and not yet blamed (bench.platform found 28 blames for 29).
+    clock = VirtualClock()
+    sched = Scheduler(clock, 0.001)
+    sched.add_periodic(
+        "slow", 0.001, lambda t: clock.advance(0.0015) if t.index in (2, 5) else None, priority=1
+    )
+    sched.run(max_ticks=4)
+    taken = sched.stats.counters()
+    sched.run(max_ticks=4)  # tick 5 overruns after the counts were taken
+    s = sched.summary(taken)
+    assert s["overruns"] == taken["overruns"] == 1  # tick 2 only
+    assert sum(s["overrun_blame"].values()) == s["overruns"] - s["skipped_ticks"]
+    assert s["ticks"] == 4 and sched.stats.overruns == 2
+    now = sched.summary()
+    assert now["overruns"] == 2 and sum(now["overrun_blame"].values()) == 2
