@@ -142,15 +142,21 @@ def install() -> None:
         sys.meta_path.insert(0, KernelGuard())
 
 
+def missing_tool() -> str | None:
+    """What this machine lacks to build the kernels (None: it can build them)."""
+    if shutil.which(os.environ.get("CC") or "cc") is None and shutil.which("gcc") is None:
+        return "no C compiler here"
+    if importlib.util.find_spec("mypyc") is None:
+        return "mypyc is not installed (it comes with mypy)"
+    return None
+
+
 def build(modules: Sequence[str] = MODULES) -> int:
     """Compile `modules` in place with mypyc and write the manifest; 0 also when there is
     nothing to compile with (the pure modules run), 1 when the compiler failed."""
-    compiler = os.environ.get("CC") or "cc"
-    if shutil.which(compiler) is None and shutil.which("gcc") is None:
-        print("omnilab kernels: no C compiler here; the pure Python modules run")
-        return 0
-    if importlib.util.find_spec("mypyc") is None:
-        print("omnilab kernels: mypyc is not installed (it comes with mypy); pure Python runs")
+    missing = missing_tool()
+    if missing is not None:
+        print(f"omnilab kernels: {missing}; the pure Python modules run")
         return 0
     sources = [str(source_path(name).relative_to(ROOT)) for name in modules]
     digests = {name: _digest(source_path(name)) for name in modules}

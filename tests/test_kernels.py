@@ -12,7 +12,6 @@ import importlib.util
 import json
 import os
 import re
-import shutil
 import subprocess
 import sys
 import warnings
@@ -29,11 +28,6 @@ REPO = Path(__file__).resolve().parent.parent
 def _messages(path: Path) -> list[tuple[str, int, bytes]]:
     with path.open("rb") as f:
         return [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages()]
-
-
-def _can_build() -> bool:
-    has_cc = shutil.which(os.environ.get("CC") or "cc") or shutil.which("gcc")
-    return bool(has_cc) and importlib.util.find_spec("mypyc") is not None
 
 
 @pytest.mark.timeout(120)
@@ -56,7 +50,7 @@ def test_the_compiled_kernels_record_the_same_virtual_run_as_the_pure_modules(
             timeout=60,
         ).stdout
     )
-    if _can_build():  # `make` built them on a machine with a C compiler: they must be in use
+    if kernels.missing_tool() is None:  # `make` built them on this machine: they must be in use
         assert set(used.values()) == {"compiled"}, (used, kernels.status(), "make kernels")
     runs = {}
     for name, extra in (("pure", {kernels.PURE_ENV: "1"}), ("default", {})):
