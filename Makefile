@@ -25,7 +25,8 @@ $(STAMP): pyproject.toml
 
 # The 1 ms paths' modules compiled by mypyc in place (omnilab/kernels.py), again whenever one of
 # them changes; without a C compiler the pure modules run (the build says so and does not fail).
-KERNEL_SOURCES := omnilab/geometry.py ipc1_control/kinematics.py ipc1_control/servo_loop.py \
+KERNEL_SOURCES := omnilab/geometry.py ipc1_control/kinematics.py ipc1_control/pid.py \
+	ipc1_control/servo_loop.py \
 	ipc1_control/overload.py sim/motor.py sim/plant.py
 KSTAMP := $(VENV)/.kernels-stamp
 $(KSTAMP): $(STAMP) $(KERNEL_SOURCES) omnilab/kernels.py

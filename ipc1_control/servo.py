@@ -1,8 +1,9 @@
-"""Servo-control models (paper module i): the controller protocol, its registry, and the PID.
+"""Servo-control models (paper module i): the controller protocol, its registry, the PID's params.
 
 One controller per wheel, scalar in and scalar out, so a user's model is a small class (`update`,
 `reset`): a plugin in `omnilab.controllers`, chosen by `[servo] controller`. The registry and the
-parameters are checked once, at start-up, so nothing raises inside the loop.
+parameters are checked once, at start-up, so nothing raises inside the loop. The PID's law is
+`ipc1_control.pid`, a compiled kernel; its parameters are validated here (`pid_controller`).
 Units, gains and the PID: docs/IPC1.md, "Servo loop and servo control".
 """
 
@@ -13,6 +14,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol, TypeVar, runtime_checkable
 
+# saturate is here for models to import (examples/controllers): the loop saturates again anyway.
+from ipc1_control.pid import PidController, saturate  # noqa: F401
 from omnilab.errors import ConfigError
 from omnilab.plugins import PluginRegistry
 from omnilab.robot import Robot
@@ -77,17 +80,6 @@ def load_params(cls: type[P], params: Mapping[str, Any], context: ControllerCont
     return load(cls, params, source=context.robot.source, key="servo.params")
 
 
-def saturate(value: float, limit: float) -> float:
-    """Clamp to [-limit, limit]; NaN becomes 0 (fail safe: a bad number never reaches a motor)."""
-    # Comparisons, not min/max and isfinite: this runs four times a wheel every millisecond.
-    # Every comparison with NaN is False, so NaN falls through to the last line; +-inf clamp.
-    if value > limit:
-        return limit
-    if value < -limit:
-        return -limit
-    return value if value == value else 0.0
-
-
 # -- the built-in PID ---------------------------------------------------------------------------
 
 
@@ -105,84 +97,39 @@ class PidParams:
     tracking_gain_1_s: float = spec(0.0, min=0.0, max=1e6, unit="1/s")
 
 
-class PidController:
-    """PID position loop of one wheel with saturation, anti-windup and a filtered derivative.
-
-    duty = sat( kp e + I - kd w_f + kff w_ref ),  e = target - measured,
-    w_f = low-passed d(measured)/dt (first order, cut-off derivative_filter_hz), I = integral ki e.
-    """
-
-    def __init__(self, params: Mapping[str, Any], context: ControllerContext):
-        p = load_params(PidParams, params, context)
-        self.params = p
-        self.max_duty = context.max_duty
-        self._integral = 0.0  # duty
-        self._last_measured: float | None = None
-        self._velocity_f = 0.0  # filtered wheel speed [rad/s]
-        # Derivative low-pass time constant [s], fixed by the params (0: no filter).
-        self._tau_s = (
-            1.0 / (2.0 * math.pi * p.derivative_filter_hz) if p.derivative_filter_hz > 0 else 0.0
+def pid_controller(params: Mapping[str, Any], context: ControllerContext) -> PidController:
+    """The ``pid`` model of one wheel: its params validated, its tracking gain derived."""
+    p = load_params(PidParams, params, context)
+    if p.anti_windup != "backcalc":
+        kt = 0.0
+    elif p.tracking_gain_1_s > 0:
+        kt = p.tracking_gain_1_s
+    elif p.kd > 0 and p.kp > 0:
+        kt = math.sqrt(p.ki / p.kd)  # Astrom & Hagglund: Tt = sqrt(Ti Td)
+    elif p.kp > 0:
+        kt = p.ki / p.kp  # Tt = Ti
+    else:
+        raise ConfigError(
+            "backcalc needs tracking_gain_1_s when kp is 0",
+            source=context.robot.source,
+            key="servo.params.tracking_gain_1_s",
         )
-        if p.anti_windup == "backcalc":
-            if p.tracking_gain_1_s > 0:
-                self._kt = p.tracking_gain_1_s
-            elif p.kd > 0 and p.kp > 0:
-                self._kt = math.sqrt(p.ki / p.kd)  # Astrom & Hagglund: Tt = sqrt(Ti Td)
-            elif p.kp > 0:
-                self._kt = p.ki / p.kp  # Tt = Ti
-            else:
-                raise ConfigError(
-                    "backcalc needs tracking_gain_1_s when kp is 0",
-                    source=context.robot.source,
-                    key="servo.params.tracking_gain_1_s",
-                )
-        else:
-            self._kt = 0.0
-        self.last_terms = (0.0, 0.0, 0.0, 0.0)  # P, I, D, FF of the last tick [duty], for plots
-
-    def reset(self, measured_rad: float) -> None:
-        self._integral = 0.0
-        self._last_measured = measured_rad
-        self._velocity_f = 0.0
-
-    def update(
-        self, target_rad: float, measured_rad: float, target_velocity_rad_s: float, dt_s: float
-    ) -> float:
-        p = self.params
-        if not (math.isfinite(target_rad) and math.isfinite(measured_rad)) or dt_s <= 0:
-            return 0.0  # fail safe: bad input never drives a motor
-        if self._last_measured is None:
-            self._last_measured = measured_rad
-        raw_velocity = (measured_rad - self._last_measured) / dt_s
-        self._last_measured = measured_rad
-        if p.derivative_filter_hz > 0:
-            alpha = dt_s / (dt_s + self._tau_s)  # backward-Euler first-order low-pass
-            self._velocity_f += alpha * (raw_velocity - self._velocity_f)
-        else:
-            self._velocity_f = raw_velocity
-        error = target_rad - measured_rad
-        p_term = p.kp * error
-        d_term = -p.kd * self._velocity_f
-        ff_term = p.kff * target_velocity_rad_s if math.isfinite(target_velocity_rad_s) else 0.0
-        increment = p.ki * error * dt_s
-        unsat = p_term + self._integral + increment + d_term + ff_term
-        duty = saturate(unsat, self.max_duty)
-        if p.anti_windup == "clamp":
-            # Integrate only when that does not push further into saturation.
-            if unsat == duty or (unsat > duty) != (increment > 0):
-                self._integral += increment
-        elif p.anti_windup == "backcalc":
-            self._integral += increment + self._kt * (duty - unsat) * dt_s
-        else:
-            self._integral += increment
-        self.last_terms = (p_term, self._integral, d_term, ff_term)
-        return duty
+    return PidController(
+        kp=p.kp,
+        ki=p.ki,
+        kd=p.kd,
+        derivative_filter_hz=p.derivative_filter_hz,
+        kff=p.kff,
+        anti_windup=p.anti_windup,
+        tracking_gain_1_s=kt,
+        max_duty=context.max_duty,
+    )
 
 
 # -- the registry -------------------------------------------------------------------------------
 
 CONTROLLERS: PluginRegistry[ControllerFactory] = PluginRegistry(
-    ENTRY_POINT_GROUP, "servo controller", "servo.controller", {"pid": PidController}
+    ENTRY_POINT_GROUP, "servo controller", "servo.controller", {"pid": pid_controller}
 )
 
 

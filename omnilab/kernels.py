@@ -35,10 +35,12 @@ from pathlib import Path
 from types import ModuleType
 
 # The hot paths of a tick, in dependency order. ipc1_control.servo is left out: its parameter
-# dataclasses' Literal annotations, which the schema loader reads, do not survive compilation.
+# dataclasses' Literal annotations, which the schema loader reads, do not survive compilation
+# (the PID's law is ipc1_control.pid for that reason).
 MODULES = (
     "omnilab.geometry",
     "ipc1_control.kinematics",
+    "ipc1_control.pid",
     "ipc1_control.servo_loop",
     "ipc1_control.overload",
     "sim.motor",

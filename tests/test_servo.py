@@ -25,6 +25,7 @@ from ipc1_control.servo import (
     PidController,
     available_controllers,
     make_controllers,
+    pid_controller,
 )
 from ipc1_control.servo_loop import ServoLoop
 from omnilab.errors import ConfigError
@@ -72,7 +73,7 @@ def with_servo(robot: Robot, controller: str, params: Mapping[str, object]) -> R
 def pid(robot: Robot, **params: object) -> PidController:
     base: dict[str, object] = dict(robot.servo.params)
     base.update(params)
-    return PidController(base, ControllerContext(robot=robot, wheel_index=0))
+    return pid_controller(base, ControllerContext(robot=robot, wheel_index=0))
 
 
 def run_step(
