@@ -11,52 +11,70 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from functools import cached_property
+from typing import Final
 
 import numpy as np
 
 from ipc1_control.bases import PeriodDisplacement, WheelState, frozen_array
 from ipc1_control.kinematics import Odometer, OmniKinematics
-from ipc1_control.servo import Controller, make_controllers, saturate
+from ipc1_control.pid import saturate
+from ipc1_control.servo import Controller, make_controllers
 from omnilab.geometry import Pose2D, Twist
 from omnilab.robot import Robot
 
 
-@dataclass(frozen=True)
 class ServoOutput:
     """One tick's result, in wheel order.
 
     The tick's values are tuples of plain floats (the plural names); the read-only arrays of
     the singular names are built from them on first read, since at 1 kHz nothing but a
     plot, a test or the system base's `WheelState` (read every 10 ms at most) wants arrays.
+    A plain class with Final fields, not a frozen dataclass: compiled, it is built in a tenth
+    of the time (a dataclass's generated __init__ stays interpreted), once every millisecond.
     """
 
-    duties: tuple[float, ...]  # PWM duties to send on drive/cmd
-    targets_rad: tuple[float, ...]  # wheel angle targets after this tick's part of the period
-    positions_rad: tuple[float, ...]  # measured wheel angles
-    increments_rad: tuple[float, ...]  # measured wheel angle change since the previous tick
-    velocities_rad_s: tuple[float, ...]  # increment / tick
-    target_velocities_rad_s: tuple[float, ...]  # this tick's target increment / tick
-    following_errors_rad: tuple[float, ...]  # target - position
-    pose: Pose2D  # odometer
-    kinematics: OmniKinematics = field(repr=False, compare=False)
+    def __init__(
+        self,
+        duties: tuple[float, ...],
+        targets_rad: tuple[float, ...],
+        positions_rad: tuple[float, ...],
+        increments_rad: tuple[float, ...],
+        velocities_rad_s: tuple[float, ...],
+        target_velocities_rad_s: tuple[float, ...],
+        following_errors_rad: tuple[float, ...],
+        pose: Pose2D,
+        kinematics: OmniKinematics,
+    ) -> None:
+        self.duties: Final = duties  # PWM duties to send on drive/cmd
+        self.targets_rad: Final = targets_rad  # wheel angle targets after this tick's part
+        self.positions_rad: Final = positions_rad  # measured wheel angles
+        self.increments_rad: Final = increments_rad  # measured change since the previous tick
+        self.velocities_rad_s: Final = velocities_rad_s  # increment / tick
+        self.target_velocities_rad_s: Final = target_velocities_rad_s  # target increment / tick
+        self.following_errors_rad: Final = following_errors_rad  # target - position
+        self.pose: Final = pose  # odometer
+        self.kinematics: Final = kinematics
+        self._rows_built: np.ndarray | None = None
+        self._twist: Twist | None = None
 
-    @cached_property
+    @property
     def _rows(self) -> np.ndarray:
         """The seven arrays as rows of ONE read-only array (rows of it are read-only views)."""
-        rows = np.array(
-            [
-                *self.duties,
-                *self.targets_rad,
-                *self.positions_rad,
-                *self.increments_rad,
-                *self.velocities_rad_s,
-                *self.target_velocities_rad_s,
-                *self.following_errors_rad,
-            ]
-        ).reshape(7, len(self.duties))
-        rows.flags.writeable = False
+        rows = self._rows_built
+        if rows is None:
+            rows = np.array(
+                [
+                    *self.duties,
+                    *self.targets_rad,
+                    *self.positions_rad,
+                    *self.increments_rad,
+                    *self.velocities_rad_s,
+                    *self.target_velocities_rad_s,
+                    *self.following_errors_rad,
+                ]
+            ).reshape(7, len(self.duties))
+            rows.flags.writeable = False
+            self._rows_built = rows
         return rows
 
     @property
@@ -87,10 +105,13 @@ class ServoOutput:
     def following_error_rad(self) -> np.ndarray:
         return self._rows[6]
 
-    @cached_property
+    @property
     def twist(self) -> Twist:
         """Measured body twist (forward kinematics of velocity_rad_s), computed when asked."""
-        return self.kinematics.forward(np.array(self.velocities_rad_s))
+        twist = self._twist
+        if twist is None:
+            twist = self._twist = self.kinematics.forward(np.array(self.velocities_rad_s))
+        return twist
 
     def wheel_state(self, t_s: float, current_a: Sequence[float] | np.ndarray) -> WheelState:
         """The system base's record of this tick (currents come from drive/state)."""
