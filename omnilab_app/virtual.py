@@ -43,6 +43,7 @@ from sim.worldfile import World
 
 RECORD_PERIOD_S = 0.01  # odometry, plan and truth into the recording (what `run --record` does)
 BOOT_MAX_S = 2.0  # longest wait for the first scans before the mission starts anyway [s]
+MAX_SCHEDULE_CYCLE = 10_000  # base ticks: beyond it one list and a test per task, as before
 DEFAULT_TIMEOUT_S = 300.0  # simulated seconds before a run that has not finished fails
 
 
@@ -201,7 +202,8 @@ class VirtualRun:
         # One loop for the three hosts (`step`), when they share the base tick.
         self._hosts = (self.world_sched, self.ipc2_sched, self.ipc1_sched)
         self._one_tick = all(s.tick_s == self.world_sched.tick_s for s in self._hosts)
-        self._loop: list[tuple[Any, Scheduler, Callable[[], float] | None]] | None = None
+        self._loop: list[list[tuple[Any, Scheduler, Callable[[], float] | None]]] | None = None
+        self._task_lists: list[list[Any]] = []
         self._task_count = 0
         self._t0: float | None = None
         self._replies: list[dict[str, Any]] = []
@@ -281,15 +283,29 @@ class VirtualRun:
             self.step()
         return False
 
-    def _one_loop(self) -> list[tuple[Any, Scheduler, Callable[[], float] | None]]:
-        """Every host's tasks in one list, world then IPC-2 then IPC-1, each host's in its
-        priority order: what the three `Scheduler.step`s run in a millisecond, in that order
-        (with a sparse task's `next_due`, which a sparse scheduler asks before running it)."""
-        self._task_count = sum(len(s._tasks) for s in self._hosts)
-        return [
+    def _one_loop(self) -> list[list[tuple[Any, Scheduler, Callable[[], float] | None]]]:
+        """Every host's tasks, world then IPC-2 then IPC-1, each host's in its priority order:
+        what the three `Scheduler.step`s run in a millisecond, in that order (with a sparse
+        task's `next_due`, which a sparse scheduler asks before running it). One list per
+        phase of the schedule's cycle (the lcm of the periodic tasks' `every`): a task every
+        200 ticks is looked at in one tick of 200, not tested and passed over in the others."""
+        self._task_lists = [s._tasks for s in self._hosts]
+        self._task_count = sum(map(len, self._task_lists))
+        entries = [
             (task, sched, getattr(task, "next_due", None))
             for sched in self._hosts
             for task in sched._tasks
+        ]
+        cycle = math.lcm(*(t.every for t, _, _ in entries if t.flag is None))
+        if cycle > MAX_SCHEDULE_CYCLE:
+            cycle = 1  # one list, every periodic task tested each tick (as step() still does)
+        return [
+            [
+                e
+                for e in entries
+                if e[0].flag is not None or (phase - e[0].offset) % e[0].every == 0 or cycle == 1
+            ]
+            for phase in range(cycle)
         ]
 
     def step(self) -> None:
@@ -313,13 +329,14 @@ class VirtualRun:
             for sched in hosts:
                 sched.step()
         else:
-            if self._loop is None or sum(len(s._tasks) for s in hosts) != self._task_count:
+            if self._loop is None or sum(map(len, self._task_lists)) != self._task_count:
                 self._loop = self._one_loop()
             tick_s = hosts[0].tick_s  # every host's (`_one_tick`)
             deadline = self._t0 + index * tick_s
             self.clock.sleep_until(deadline)
             tick = Tick(index=index, t=deadline, period_s=tick_s)
-            for task, sched, next_due in self._loop:
+            loop = self._loop
+            for task, sched, next_due in loop[index % len(loop)]:
                 flag = task.flag
                 if flag is not None:
                     if not flag.take():
