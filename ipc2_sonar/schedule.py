@@ -48,6 +48,9 @@ class Step:
     fired: Firing | None  # a group to fire now
 
 
+_NOTHING = Step(None, None)  # most ticks' answer, one shared record (it is frozen)
+
+
 def ring_neighbours(angles_deg: Sequence[float]) -> frozenset[tuple[int, int]]:
     """Pairs (i < j) of transducers next to each other around the ring, by beam-axis angle.
 
@@ -287,7 +290,7 @@ class FiringSchedule:
         closed: Firing | None = None
         if self._open is not None:
             if t + 1e-12 < self._open.t_close_s:
-                return Step(None, None)
+                return _NOTHING
             closed = self._open
             self._open = None
             for s in closed.sensors:
@@ -295,7 +298,7 @@ class FiringSchedule:
             if closed.last_in_cycle:
                 self._end_cycle(closed.t_close_s)
         if self._next_fire is not None and t + 1e-12 < self._next_fire:
-            return Step(closed, None)
+            return _NOTHING if closed is None else Step(closed, None)
         k = self._next_live()
         if k is None:
             if self._pos > 0:  # the rest of this cycle is disabled: the cycle ends here

@@ -53,7 +53,14 @@ class FaultProfile:
 
     @property
     def is_clear(self) -> bool:
-        return self == FaultProfile()
+        return self == _CLEAR
+
+    @property
+    def passes_through(self) -> bool:
+        """Clear but for the line rate and seed: the injector hands every chunk on as it is."""
+        return self.is_clear or bool(
+            self.baud and self == replace(_CLEAR, baud=self.baud, seed=self.seed)
+        )
 
     def cut_active(self, t_s: float) -> bool:
         """Whether the cable is unplugged `t_s` after the profile was applied."""
@@ -62,7 +69,7 @@ class FaultProfile:
     def text(self) -> str:
         """The profile in the shared syntax (without a direction); '' when clear."""
         out: list[str] = []
-        d = FaultProfile()
+        d = _CLEAR
         for name in ("ber", "drop", "bytedrop", "garbage", "dup", "reorder"):
             v = getattr(self, name)
             if v != getattr(d, name):
@@ -81,6 +88,9 @@ class FaultProfile:
         if self.seed is not None:
             out.append(f"seed={self.seed}")
         return ",".join(out)
+
+
+_CLEAR = FaultProfile()  # a perfect line, to compare profiles with
 
 
 @dataclass(frozen=True)
@@ -240,6 +250,7 @@ class FaultInjector:
         self, profile: FaultProfile, seed: int | None = None, reorder_hold_s: float = 0.005
     ):
         self.profile = profile
+        self._passes_through = profile.passes_through  # once: the profile is frozen
         s = profile.seed if profile.seed is not None else seed
         self.rng = np.random.default_rng(s)
         self.reorder_hold_s = reorder_hold_s
@@ -256,7 +267,7 @@ class FaultInjector:
     def apply(self, chunk: bytes, t_s: float) -> list[tuple[float, bytes]]:
         p = self.profile
         c = self.counters
-        if p.is_clear or (p.baud and p == replace(FaultProfile(), baud=p.baud, seed=p.seed)):
+        if self._passes_through:
             return [(0.0, chunk)]
         rng = self.rng
         if p.cut_active(t_s):
