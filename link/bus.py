@@ -41,6 +41,12 @@ class DriveCommand:
     t: float  # sender's clock when sent [s] (for latency figures only)
     duties: tuple[float, ...]
 
+    # Written out, as omnilab.geometry.Pose2D's (see there): one of each is made every ms.
+    def __init__(self, seq: int, t: float, duties: tuple[float, ...]) -> None:
+        object.__setattr__(self, "seq", seq)
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "duties", duties)
+
 
 @dataclass(frozen=True)
 class DriveState:
@@ -52,6 +58,22 @@ class DriveState:
     counts: tuple[int, ...]  # encoder counts at the motor shaft, signed, since start
     currents_a: tuple[float, ...]  # motor currents [A], signed
     watchdog: bool = False  # amplifiers zeroed: no command within amplifier.watchdog_s
+
+    def __init__(
+        self,
+        seq: int,
+        cmd_seq: int,
+        t: float,
+        counts: tuple[int, ...],
+        currents_a: tuple[float, ...],
+        watchdog: bool = False,
+    ) -> None:
+        object.__setattr__(self, "seq", seq)
+        object.__setattr__(self, "cmd_seq", cmd_seq)
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "counts", counts)
+        object.__setattr__(self, "currents_a", currents_a)
+        object.__setattr__(self, "watchdog", watchdog)
 
 
 def encode_drive_command(cmd: DriveCommand) -> bytes:

@@ -8,6 +8,7 @@ record at the time it arrives (IPC-1's clock, CLOCK_MONOTONIC, as in a recording
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from typing import Any
@@ -40,7 +41,8 @@ def decode_record(source: str, payload: bytes) -> dict[str, Any] | None:
             truth = decode_truth(payload)
         except BusError:
             return None
-        return truth_record(time.monotonic(), vars(truth))
+        # asdict, not vars(): link.bus is a compiled kernel, whose records have no __dict__.
+        return truth_record(time.monotonic(), dataclasses.asdict(truth))
     try:
         record = json.loads(payload)
     except ValueError:

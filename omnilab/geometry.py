@@ -28,6 +28,14 @@ class Pose2D:
     y_m: float
     heading_rad: float  # counter-clockwise from world x
 
+    # Written out (the generated one's fields, order and defaults; tests/test_kernels.py holds
+    # them equal): compiled, a frozen dataclass's generated __init__ stays interpreted, ~20
+    # times the cost of this one, and the odometer makes a pose every millisecond.
+    def __init__(self, x_m: float, y_m: float, heading_rad: float) -> None:
+        object.__setattr__(self, "x_m", x_m)
+        object.__setattr__(self, "y_m", y_m)
+        object.__setattr__(self, "heading_rad", heading_rad)
+
 
 @dataclass(frozen=True)
 class Twist:
@@ -36,6 +44,11 @@ class Twist:
     vx_m_s: float  # forward
     vy_m_s: float  # left
     omega_rad_s: float  # counter-clockwise yaw rate
+
+    def __init__(self, vx_m_s: float, vy_m_s: float, omega_rad_s: float) -> None:  # as Pose2D's
+        object.__setattr__(self, "vx_m_s", vx_m_s)
+        object.__setattr__(self, "vy_m_s", vy_m_s)
+        object.__setattr__(self, "omega_rad_s", omega_rad_s)
 
     @staticmethod
     def zero() -> Twist:

@@ -9,13 +9,17 @@ two thirds of their interpreted price (the virtual square ran 1.45-1.6 times fas
 
 A compiled module is used only while it is what its source says: the build writes the SHA-256
 of each source it compiled to `MANIFEST`, and `KernelGuard` (a meta-path finder that `omnilab`,
-`ipc1_control` and `sim` install on import) imports the pure source instead when the source has
-changed since (with one warning naming the module), when there is no extension, or when
-OMNILAB_PURE=1 asks for the reference. No C compiler, no mypyc: the build says so and the pure
+`link`, `ipc1_control` and `sim` install on import) imports the pure source instead when the
+source has changed since (with one warning naming the module), when there is no extension, or
+when OMNILAB_PURE=1 asks for the reference. No C compiler, no mypyc: the build says so and the pure
 modules run, with the same results (tests/test_kernels.py holds the two to the same bytes).
 
 A compiled class is a native class: interpreted code cannot subclass it, nor replace a method on
 an instance (wrap it instead). Code that must do either runs with OMNILAB_PURE=1.
+A compiled frozen dataclass keeps the __init__ that `dataclass` generates, interpreted, ~20 times
+the cost of a compiled one: the records made every millisecond (`Pose2D`, `Twist`,
+`DriveCommand`, `DriveState`) write theirs out with `object.__setattr__`, still frozen, equal
+and hashed as dataclasses; `RECORDS` lists them and a test holds each __init__ to its fields.
 """
 
 from __future__ import annotations
@@ -39,12 +43,20 @@ from types import ModuleType
 # (the PID's law is ipc1_control.pid for that reason).
 MODULES = (
     "omnilab.geometry",
+    "link.bus",
     "ipc1_control.kinematics",
     "ipc1_control.pid",
     "ipc1_control.servo_loop",
     "ipc1_control.overload",
     "sim.motor",
     "sim.plant",
+)
+# Frozen dataclasses of the modules above with a written-out __init__ (see the docstring).
+RECORDS = (
+    ("omnilab.geometry", "Pose2D"),
+    ("omnilab.geometry", "Twist"),
+    ("link.bus", "DriveCommand"),
+    ("link.bus", "DriveState"),
 )
 ROOT = Path(__file__).resolve().parent.parent  # the checkout: each module's source is under it
 MANIFEST = Path(__file__).resolve().with_name("kernels.json")  # written by build(), not in git
@@ -161,6 +173,9 @@ def build(modules: Sequence[str] = MODULES) -> int:
         print(f"omnilab kernels: {missing}; the pure Python modules run")
         return 0
     sources = [str(source_path(name).relative_to(ROOT)) for name in modules]
+    # mypy's incremental cache, shared with `make typecheck`, once made mypyc fail on a record
+    # whose __init__ had changed (an internal error); a build is rare: no cache, every time.
+    sources.append("--cache-dir=/dev/null")
     digests = {name: _digest(source_path(name)) for name in modules}
     script = (
         "import sys\n"

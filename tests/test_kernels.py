@@ -132,3 +132,43 @@ def test_the_makefile_rebuilds_the_kernels_when_any_of_their_sources_changes() -
     assert block is not None
     listed = block.group(1).replace("\\\n", " ").split()
     assert listed == [str(kernels.source_path(m).relative_to(REPO)) for m in kernels.MODULES]
+
+
+@pytest.mark.parametrize(("module", "name"), kernels.RECORDS)
+def test_a_record_with_a_written_out_init_is_still_the_dataclass_it_declares(
+    module: str, name: str
+) -> None:
+    # The __init__ is written out for speed (omnilab.kernels' docstring); it must take exactly
+    # the fields, in their order, with their defaults, as the generated one would, and the
+    # record must stay frozen, equal by value and usable by dataclasses.replace.
+    import dataclasses
+    import importlib
+    import inspect
+
+    cls = getattr(importlib.import_module(module), name)  # compiled where the kernels are
+    fields = dataclasses.fields(cls)
+    # A compiled __init__ has no signature to read: read the pure source's, loaded apart.
+    alias = f"_pure_{module.replace('.', '_')}"
+    spec = importlib.util.spec_from_file_location(alias, kernels.source_path(module))
+    assert spec is not None and spec.loader is not None
+    pure = importlib.util.module_from_spec(spec)
+    sys.modules[alias] = pure
+    try:
+        spec.loader.exec_module(pure)
+    finally:
+        del sys.modules[alias]
+    params = list(inspect.signature(getattr(pure, name).__init__).parameters.values())[1:]
+    assert [p.name for p in params] == [f.name for f in fields]
+    assert [p.default for p in params] == [
+        inspect.Parameter.empty if f.default is dataclasses.MISSING else f.default for f in fields
+    ]
+    # Any values of the declared types (the pure source's annotations, as written).
+    examples = {"float": 0.5, "int": 1, "bool": True, "tuple[float, ...]": (0.5, -0.5)}
+    examples["tuple[int, ...]"] = (1, -2)
+    values = [examples[str(f.type)] for f in dataclasses.fields(getattr(pure, name))]
+    record = cls(*values)
+    assert [getattr(record, f.name) for f in fields] == values
+    assert record == cls(*values) and hash(record) == hash(cls(*values))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setattr(record, fields[0].name, values[0])
+    assert dataclasses.replace(record) == record

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -226,7 +227,7 @@ class Run:
         from omnilab.recording import truth_record
 
         t = time.monotonic()  # IPC-1's clock (CLOCK_MONOTONIC), see docs/RECORDING.md
-        record = truth_record(t, vars(truth))
+        record = truth_record(t, dataclasses.asdict(truth))  # (compiled: no vars())
         self.truth = record
         rec = self.recorder
         if rec is not None:
