@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from operator import mul
 from typing import Any
 
 import numpy as np
@@ -105,13 +104,19 @@ class OmniKinematics:
 
     def forward_displacement(self, wheel_increments_rad: np.ndarray) -> tuple[float, float, float]:
         """Body displacement (dx, dy, dtheta) from wheel angle increments [rad]."""
-        w = (
-            wheel_increments_rad.tolist()
-            if isinstance(wheel_increments_rad, np.ndarray)
-            else [float(v) for v in wheel_increments_rad]
-        )
+        w = wheel_increments_rad  # the servo's tuple as it is (checked first: the usual case)
+        if not isinstance(w, tuple):
+            w = w.tolist() if isinstance(w, np.ndarray) else [float(v) for v in w]
         rx, ry, rt = self._pinv_rows
-        return sum(map(mul, rx, w)), sum(map(mul, ry, w)), sum(map(mul, rt, w))
+        # Sums in wheel order, as sum() adds floats on Python 3.11, written out: compiled, a
+        # loop of float products, not a generic call of operator.mul per element.
+        dx = dy = dtheta = 0.0
+        for k in range(len(w)):
+            v = w[k]
+            dx += rx[k] * v
+            dy += ry[k] * v
+            dtheta += rt[k] * v
+        return dx, dy, dtheta
 
     # The world/body rotation T of section 5, here too for callers that hold only the kinematics.
     world_velocity = staticmethod(world_velocity)

@@ -259,7 +259,9 @@ class ServoLoop:
 
     def _measure(self, encoder_counts: Sequence[int] | np.ndarray) -> tuple[float, ...] | None:
         """Counts as plain floats, or None for a sample that is not n finite numbers."""
-        if isinstance(encoder_counts, np.ndarray):
+        if isinstance(encoder_counts, tuple):
+            pass  # the drive state's counts: the usual case, tested first
+        elif isinstance(encoder_counts, np.ndarray):
             if encoder_counts.ndim != 1:
                 return None
             encoder_counts = encoder_counts.tolist()

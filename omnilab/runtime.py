@@ -382,9 +382,12 @@ class TickStats:
         self.lateness_s[i] = lateness
         self.busy_s[i] = busy
         self.ticks += 1
-        self.late_hist[bisect.bisect_left(LATE_EDGES_US, lateness * 1e6)] += 1
-        if lateness > self.late_max_s_total:
-            self.late_max_s_total = lateness
+        if lateness > 0.0:
+            self.late_hist[bisect.bisect_left(LATE_EDGES_US, lateness * 1e6)] += 1
+            if lateness > self.late_max_s_total:
+                self.late_max_s_total = lateness
+        else:  # on time (a virtual clock's every tick): the first bin, as bisect would say
+            self.late_hist[0] += 1
 
     def counters(self) -> dict[str, Any]:
         """The counts as one tick left them: taken on the tick thread, they agree with each
