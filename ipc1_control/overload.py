@@ -155,24 +155,43 @@ def _span_sum(ring: list[float], start: int, count: int) -> float:
     return sum(ring[start:], 0.0) + sum(ring[: end - n], 0.0)
 
 
+def _good_sums(
+    history: Sequence[tuple[float, float, float]],
+) -> tuple[float, float, float, float, float, float]:
+    """(sum, count) of the estimates that are not NaN, for sensor, model and explained in turn:
+    (sensor_sum, sensor_n, model_sum, model_n, explained_sum, explained_n).
+
+    One pass, summed in history order as sum() adds floats (so the means are the ones a
+    sum() of the good values gives); every 10 ms for each wheel, it was four lists a wheel."""
+    s_sum = m_sum = e_sum = 0.0
+    s_n = m_n = e_n = 0
+    for sensor, model, explained in history:
+        if sensor == sensor:
+            s_sum += sensor
+            s_n += 1
+        if model == model:
+            m_sum += model
+            m_n += 1
+        if explained == explained:
+            e_sum += explained
+            e_n += 1
+    return s_sum, float(s_n), m_sum, float(m_n), e_sum, float(e_n)
+
+
 def _mean_load(history: Sequence[tuple[float, float, float]]) -> float:
     """Load of the mean currents over the history: both measurements must show it.
 
     Broken (NaN) estimates are left out of the means; if they are half of the history or
     more, that measurement counts as above any limit (NaN). A model absent throughout (no
     duties) leaves the sensor alone."""
-
-    def mean(values: list[float]) -> float:
-        good = [v for v in values if v == v]
-        return sum(good) / len(good) if 2 * len(good) > len(values) else math.nan
-
-    sensor = mean([h[0] for h in history])
-    explained = mean([h[2] for h in history])
-    models = [h[1] for h in history]
+    s_sum, s_n, m_sum, m_n, e_sum, e_n = _good_sums(history)
+    n = len(history)
+    sensor = s_sum / s_n if 2 * s_n > n else math.nan
+    explained = e_sum / e_n if 2 * e_n > n else math.nan
     sensor_load = load_current_a(sensor, explained)
-    if all(m != m for m in models):
+    if m_n == 0:
         return sensor_load
-    model_load = load_current_a(mean(models), explained)
+    model_load = load_current_a(m_sum / m_n if 2 * m_n > n else math.nan, explained)
     return model_load if not sensor_load <= model_load else sensor_load
 
 
@@ -470,15 +489,11 @@ class OverloadMonitor:
     def _evidence(self, w: int) -> LoadEvidence:
         """The tripped wheel's mean currents over time_s (broken samples left out)."""
 
-        def mean(values: list[float]) -> float:
-            good = [v for v in values if v == v]
-            return sum(good) / len(good) if good else math.nan
-
-        hist = self._load_hist[w]
+        s_sum, s_n, m_sum, m_n, e_sum, e_n = _good_sums(self._load_hist[w])
         return LoadEvidence(
-            sensor_a=mean([h[0] for h in hist]),
-            model_a=mean([h[1] for h in hist]),
-            explained_a=mean([h[2] for h in hist]),
+            sensor_a=s_sum / s_n if s_n else math.nan,
+            model_a=m_sum / m_n if m_n else math.nan,
+            explained_a=e_sum / e_n if e_n else math.nan,
             speed_rad_s=self.speed_rad_s[w],
             history_s=self._filled * self.sample_s,
         )
