@@ -126,6 +126,22 @@ def breakdown(mission: str | Path) -> dict[str, Any]:
     }
 
 
+def machine_yardstick_s(rounds: int = 3) -> float:
+    """Best of `rounds` timings of a fixed interpreted loop (one million additions) [s].
+
+    This machine's vCPUs run at about half or a third of their speed in some hours, and every
+    figure here moves with them: the yardstick, taken in the same minutes, says which phase a
+    result came from, so that results of different hours can be compared."""
+    best = float("inf")
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        total = 0
+        for i in range(1_000_000):
+            total += i
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 def profile(mission: str | Path, top: int = 25) -> str:
     run = _build(mission)
     prof = cProfile.Profile()
@@ -145,17 +161,22 @@ def main() -> None:
     args = ap.parse_args()
     mission: str | Path = QUICK_MISSION if args.quick else REPO / "examples" / "square.task"
     load = os.getloadavg()[0]
+    yardstick = machine_yardstick_s()
     s = speedup(mission)
     b = breakdown(mission)
     result: dict[str, Any] = {
         "mission": "1 m line" if args.quick else "examples/square.task",
         "load_average_1min": load,
+        "machine_yardstick_s": yardstick,
         "speedup": s,
         "target_speedup": TARGET_SPEEDUP,
         "breakdown": b,
         "kernels": kernels.in_use(),  # compiled (make kernels) or pure, as this run imported
     }
-    print(f"mission {result['mission']}, load average {load:.2f} on {os.cpu_count()} cores")
+    print(
+        f"mission {result['mission']}, load average {load:.2f} on {os.cpu_count()} cores, "
+        f"machine yardstick {yardstick * 1e3:.0f} ms (a million interpreted additions)"
+    )
     used = sorted(set(result["kernels"].values()))
     print(f"kernels: {', '.join(used) or 'none imported'} ({len(result['kernels'])} modules)")
     print(
