@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: run test test-busy lint typecheck unit bench fuzz clean tools kernels
+.PHONY: run test test-busy lint typecheck unit bench fuzz clean tools kernels bytecode
 
 # The console's end-to-end test drives `omnilab up` in tmux, as a person would; install it from
 # the system's packages if it is missing (as root, e.g. in CI), or say how.
@@ -35,7 +35,15 @@ $(KSTAMP): $(STAMP) $(KERNEL_SOURCES) omnilab/kernels.py
 
 kernels: $(KSTAMP)
 
-run: $(STAMP) $(KSTAMP)
+# The byte-code of the project's own modules, brought up to date (compileall skips what is
+# current): an editable install writes none, and where PYTHONDONTWRITEBYTECODE is set (CI, this
+# machine) every process would compile every module it imports again, ~0.25 s a host start.
+PACKAGES := omnilab link missions sim ipc1_control ipc2_sonar tui foxglove_live ros2_bridge \
+	omnilab_app bench fuzz
+bytecode: $(STAMP)
+	@$(BIN)/python -m compileall -q $(PACKAGES)
+
+run: $(STAMP) $(KSTAMP) bytecode
 	$(BIN)/omnilab up
 
 lint: $(STAMP)
@@ -46,20 +54,20 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-unit: $(STAMP) $(KSTAMP) tools
+unit: $(STAMP) $(KSTAMP) bytecode tools
 	$(BIN)/pytest $(PYTEST_ARGS)
 
 test: lint typecheck unit
 
 # The unit step of `make test` with one CPU-bound process beside it (issue #11: the suite must
 # pass on a loaded 2-core machine too). The hog starts first and is killed on any exit (trap).
-test-busy: $(STAMP) $(KSTAMP) tools
+test-busy: $(STAMP) $(KSTAMP) bytecode tools
 	@$(BIN)/python -c "while True: pass" & hog=$$!; \
 	trap 'kill $$hog 2>/dev/null || true' EXIT; trap 'exit 130' INT TERM HUP; \
 	echo "make test-busy: CPU-bound process $$hog beside the tests"; \
 	$(BIN)/pytest $(PYTEST_ARGS)
 
-bench: $(STAMP) $(KSTAMP)
+bench: $(STAMP) $(KSTAMP) bytecode
 	$(BIN)/python -m bench
 
 # Coverage-guided fuzzing of the serial line's receive side (fuzz/serial_rx.py) for FUZZ_S
