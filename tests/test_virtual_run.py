@@ -95,6 +95,33 @@ def test_another_seed_another_run(robot: Robot) -> None:
     assert len(a) > 20 and a != b
 
 
+def test_the_one_loop_runs_each_periodic_task_on_its_own_ticks(
+    robot: Robot, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The one loop keeps a task list per phase of the schedule's cycle (the lcm of the tasks'
+    `every`); a periodic task must still run at exactly the ticks i with (i - offset) % every ==
+    0, as `Scheduler` runs it, and the same with the cycle too long for a table (one list)."""
+    import omnilab_app.virtual as virtual
+
+    def runs(max_cycle: int) -> dict[str, int]:
+        monkeypatch.setattr(virtual, "MAX_SCHEDULE_CYCLE", max_cycle)
+        run = VirtualRun(robot, World(name="room"), seed=1)
+        for _ in range(1234):  # not a whole number of the longest periods (200, 500 ticks)
+            run.step()
+        out = {}
+        for host in (run.world_sched, run.ipc2_sched, run.ipc1_sched):
+            for task in host._tasks:
+                if task.flag is None and task.next_due is None:  # periodic, always due
+                    expected = sum(1 for i in range(1234) if (i - task.offset) % task.every == 0)
+                    assert task.runs == expected, (task.name, task.every, task.offset)
+                    out[task.name] = task.runs
+        return out
+
+    table, one_list = runs(10_000), runs(1)
+    assert table == one_list
+    assert any(n < 1234 // 100 for n in table.values())  # slow tasks were among them
+
+
 # -- scenarios -------------------------------------------------------------------------------------
 
 
