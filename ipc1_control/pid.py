@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import math
 
-# anti_windup, as the loop tests it: an int compare, not a string compare, every tick.
+# anti_windup, as the loop tests it: an int compare, not a string compare, every tick. The keys
+# are PidParams.anti_windup's choices (tests/test_servo.py holds the two equal).
 ANTI_WINDUP_MODES = {"clamp": 0, "backcalc": 1, "none": 2}
-_CLAMP, _BACKCALC = 0, 1
+_CLAMP, _BACKCALC = ANTI_WINDUP_MODES["clamp"], ANTI_WINDUP_MODES["backcalc"]
 
 
 def saturate(value: float, limit: float) -> float:

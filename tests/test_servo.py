@@ -513,3 +513,16 @@ def test_a_stalled_world_gets_the_last_duty_held_and_no_lurch_when_it_wakes(
     # targets move on): its duty winds up and the catch-up drives the wheels well past cruise.
     cruise, peak, _ = _straight_run_with_a_stall(robot, tell_stale=False)
     assert peak > cruise * 1.1, (cruise, peak)
+
+
+def test_the_pid_laws_anti_windup_modes_are_the_choices_the_robot_file_may_give() -> None:
+    # PidParams (validated by the schema) and ipc1_control.pid (the compiled law) name the modes
+    # twice: a choice the schema accepted but the law did not know would fail at construction
+    # with a KeyError instead of a ConfigError naming servo.params.anti_windup.
+    import typing
+
+    from ipc1_control.pid import ANTI_WINDUP_MODES
+    from ipc1_control.servo import PidParams
+
+    choices = typing.get_args(typing.get_type_hints(PidParams)["anti_windup"])
+    assert set(choices) == set(ANTI_WINDUP_MODES)
