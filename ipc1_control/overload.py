@@ -157,7 +157,7 @@ def _span_sum(ring: list[float], start: int, count: int) -> float:
 
 def _good_sums(
     history: Sequence[tuple[float, float, float]],
-) -> tuple[float, float, float, float, float, float]:
+) -> tuple[float, int, float, int, float, int]:
     """(sum, count) of the estimates that are not NaN, for sensor, model and explained in turn:
     (sensor_sum, sensor_n, model_sum, model_n, explained_sum, explained_n).
 
@@ -175,7 +175,7 @@ def _good_sums(
         if explained == explained:
             e_sum += explained
             e_n += 1
-    return s_sum, float(s_n), m_sum, float(m_n), e_sum, float(e_n)
+    return s_sum, s_n, m_sum, m_n, e_sum, e_n
 
 
 def _mean_load(history: Sequence[tuple[float, float, float]]) -> float:
