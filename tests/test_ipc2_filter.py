@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from ipc2_sonar.filter import CvKalman, FilterpyCv, SonarTrack
@@ -147,13 +147,60 @@ def test_the_kept_process_noise_is_filterpys_and_cannot_change(dt: float) -> Non
 
 # The floats against filterpy: the same model, the same formulas (F P F^T + Q, the Joseph
 # update); numpy's 2x2 products sum in another order and filterpy multiplies by 1/S where the
-# floats divide, a few ulps of each term a step. Such errors are relative to the magnitudes the
-# arithmetic has carried, not to the result: a rate that ends small after large innovations
-# cancelled is their difference (hypothesis found -0.0293 after innovations of 4 m, off by 4e-14).
-# So each quantity is compared within 1e-12 of the largest magnitude it has had in the sequence;
-# a stable filter does not grow its rounding, and over a hundred steps that is still three orders
-# of magnitude above it.
-REL = 1e-12
+# floats divide. Such errors are relative to the magnitudes the arithmetic carried, not to the
+# result: a rate that ends small after large innovations is their difference (hypothesis found
+# -1.16e-5 after a 3 m innovation through a gain whose variance fell from 1e-2 to 1e-8, the two
+# 1.7e-15 apart). So each quantity is compared against the running magnitude of its terms:
+# `_Magnitudes` evaluates every formula of `CvKalman` on absolute values, sums in place of
+# differences (the textbook running error bound, Higham ch. 3), so each quantity's M is the sum
+# of the absolute values of everything that was added to form it. A step's formula has at most
+# 8 roundings, each at most eps/2 of a term M bounds: at most 4 eps M in either implementation,
+# 8 eps M between them; errors carried from earlier steps enter through the same terms, so after
+# k steps the two differ by at most about 8 eps M k. (Seen over 6000 random sequences of up to
+# 100 steps: at most 2.3 eps M, so the bound is loose but not empty: 1e-12 of the result, the
+# old tolerance, is below it exactly where terms cancelled.)
+EPS = 2.0**-52
+REL = 1e-12  # the track-level test below, on quantities that never cancel
+
+
+class _Magnitudes:
+    """`CvKalman`'s formulas on magnitudes: each field bounds the absolute sum of the terms
+    that formed it. The gains use the reference's own positive prior variance, so S = P00 + R
+    is exact up to rounding and k0 = P00 / S <= 1."""
+
+    def __init__(self, z0_m: float, range_var_m2: float, rate_var: float) -> None:
+        self.range_m, self.rate_m_s = abs(z0_m), 0.0
+        self.p00, self.p01, self.p11 = range_var_m2, 0.0, rate_var
+
+    def predict(self, dt_s: float, accel_var: float) -> None:
+        p00, p01, p11 = self.p00, self.p01, self.p11
+        dt2 = dt_s * dt_s
+        self.range_m += dt_s * self.rate_m_s
+        self.p00 = p00 + dt_s * p01 + dt_s * (p01 + dt_s * p11) + accel_var * dt2 * dt2 / 4
+        self.p01 = p01 + dt_s * p11 + accel_var * dt2 * dt_s / 2
+        self.p11 = p11 + accel_var * dt2
+
+    def update(self, z_m: float, meas_var_m2: float, prior_range_var_m2: float) -> None:
+        p00, p01, p11 = self.p00, self.p01, self.p11
+        y = abs(z_m) + self.range_m
+        s = prior_range_var_m2 + meas_var_m2
+        k0, k1 = prior_range_var_m2 / s, p01 / s
+        self.range_m += k0 * y
+        self.rate_m_s += k1 * y
+        a = 1.0 + k0
+        r = meas_var_m2
+        self.p00 = a * p00 * a + k0 * r * k0
+        self.p01 = a * (p01 + k1 * p00) + k0 * r * k1
+        self.p11 = (k1 * p00 + p01) * k1 + (p11 + k1 * p01) + k1 * r * k1
+
+    def of(self, name: str) -> float:
+        return {
+            "range_m": self.range_m,
+            "rate_m_s": self.rate_m_s,
+            "range_var_m2": self.p00,
+            "rate_var": self.p11,
+        }[name]
+
 
 operations = st.lists(
     st.one_of(
@@ -167,27 +214,32 @@ operations = st.lists(
 
 @settings(max_examples=200, deadline=None)
 @given(z0=st.floats(0.05, 6.0), std=st.floats(1e-3, 0.1), ops=operations)
+@example(  # the case that failed a tolerance of 1e-12 of the largest value had (see above)
+    z0=4.0,
+    std=0.099609375,
+    ops=[("update", 1.0, 1e-4), ("predict", 0.25, 1.0), ("update", 1.0, 0.0625)],
+)
 def test_the_float_kalman_is_filterpys_within_rounding(
     z0: float, std: float, ops: list[tuple[str, float, float]]
 ) -> None:
     floats, reference = CvKalman(), FilterpyCv()
     for est in (floats, reference):
         est.start(z0, std**2, 1.0)
+    magnitudes = _Magnitudes(z0, std**2, 1.0)
     names = ("range_m", "rate_m_s", "range_var_m2", "rate_var")
-    scale = {name: abs(getattr(reference, name)) for name in names}
-    for op, a, b in ops:
+    for k, (op, a, b) in enumerate(ops, start=1):
         if op == "predict":  # a = dt [s], b = acceleration variance [m^2/s^4]
             floats.predict(a, b)
             reference.predict(a, b)
+            magnitudes.predict(a, b)
         else:  # a = the range measured [m], b = its standard deviation [m]
+            magnitudes.update(a, b**2, reference.range_var_m2)
             floats.update(a, b**2)
             reference.update(a, b**2)
         for name in names:
-            expected = getattr(reference, name)
-            scale[name] = max(scale[name], abs(expected))
             assert getattr(floats, name) == pytest.approx(
-                expected, rel=0.0, abs=REL * max(scale[name], 1e-3)
-            ), (name, op)
+                getattr(reference, name), rel=0.0, abs=8 * EPS * k * magnitudes.of(name)
+            ), (name, op, k)
 
 
 def test_a_track_on_floats_reads_what_the_filterpy_track_reads() -> None:
