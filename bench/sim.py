@@ -2,7 +2,9 @@
 
 1. In process: `WorldCore.tick()` (decode the latest drive command, watchdog, physics step,
    encode drive/state) timed tick by tick: median and p99 against the 1 ms period.
-2. `omnilab sim` as a real process on loopback, driven at 1 kHz over Zenoh by this script as IPC-1
+2. The substep's chipmunk calls (three reads, two writes, the step) and one sonar ray, through
+   pymunk's public properties and through sim/chipmunk.py's direct calls, per call set [us].
+3. `omnilab sim` as a real process on loopback, driven at 1 kHz over Zenoh by this script as IPC-1
    would: the world's own tick lateness (from its final statistics), drive/state inter-arrival
    jitter and command -> state latency seen here, and the world's CPU use against one core.
 """
@@ -45,6 +47,62 @@ def _in_process(ticks: int) -> dict[str, Any]:
         "limit_us": period * 1e6,
         "substeps": core.plant.substeps,
         "share_of_period_p50": us["p50"] / (period * 1e6),
+    }
+
+
+def _chipmunk_calls(rounds: int) -> dict[str, Any]:
+    import pymunk
+
+    from sim import chipmunk
+    from sim.worldfile import SonarSim
+
+    space = pymunk.Space()
+    body = pymunk.Body(60.0, 1.2)
+    wall = pymunk.Segment(space.static_body, (2.0, -3.0), (2.0, 3.0), 0.0)
+    space.add(body, pymunk.Circle(body, 0.25), wall)
+    space.step(5e-4)
+    direct = chipmunk.body_calls(body, space)
+    public = chipmunk._public(body, space)
+    rays = chipmunk.RayCaster(space, pymunk.ShapeFilter())
+
+    def substeps(calls: chipmunk.BodyCalls) -> float:
+        handle, space_handle = calls.body, calls.space
+        t0 = time.perf_counter()
+        for _ in range(rounds):
+            calls.angle(handle)
+            v = calls.velocity(handle)
+            _ = (v.x, v.y)
+            calls.angular_velocity(handle)
+            calls.set_force(handle, (0.1, 0.2))
+            calls.set_torque(handle, 0.01)
+            calls.step(space_handle, 5e-4)
+        return (time.perf_counter() - t0) / rounds * 1e6
+
+    def ray_public() -> float:
+        t0 = time.perf_counter()
+        for _ in range(rounds):
+            space.segment_query_first((0.0, 0.0), (5.0, 0.1), 0.0, rays.filter)
+        return (time.perf_counter() - t0) / rounds * 1e6
+
+    def ray_direct() -> float:
+        t0 = time.perf_counter()
+        for _ in range(rounds):
+            rays.first((0.0, 0.0), (5.0, 0.1))
+        return (time.perf_counter() - t0) / rounds * 1e6
+
+    best = {"substep_public_us": substeps(public), "substep_direct_us": substeps(direct)}
+    best |= {"ray_public_us": ray_public(), "ray_direct_us": ray_direct()}
+    for _ in range(2):  # best of three, each alternated: this machine's speed wanders
+        best["substep_public_us"] = min(best["substep_public_us"], substeps(public))
+        best["substep_direct_us"] = min(best["substep_direct_us"], substeps(direct))
+        best["ray_public_us"] = min(best["ray_public_us"], ray_public())
+        best["ray_direct_us"] = min(best["ray_direct_us"], ray_direct())
+    return {
+        **best,
+        "direct_in_use": direct.direct and rays.direct,
+        "substeps_per_simulated_s": 2000,  # physics.substeps 2 at the 1 ms physics period
+        # each of 8 transducers fires once a 120 ms cycle (4 groups x 30 ms), 9 rays a ping
+        "rays_per_simulated_s": 8 * SonarSim().rays / 0.120,
     }
 
 
@@ -151,6 +209,7 @@ def _process(duration_s: float) -> dict[str, Any]:
 def run(quick: bool) -> dict[str, Any]:
     return {
         "in_process": _in_process(1000 if quick else 20000),
+        "chipmunk_calls": _chipmunk_calls(2000 if quick else 50000),
         "world_process": _process(3.0 if quick else 60.0),
     }
 

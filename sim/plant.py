@@ -19,14 +19,11 @@ import pymunk
 
 from link.bus import DriveState, Truth
 from omnilab.robot import Robot
+from sim.chipmunk import body_calls, settled
 from sim.motor import DriveTrain, MotorParams
 from sim.worldfile import Box, Circle, Event, Shape, Wall, World
 
 ROBOT_CATEGORY = 0b1  # the robot's own shape; sonar rays mask it out
-# `Body.force = (fx, fy)` and `Body.torque = t` by the properties' own setters, without the
-# extra call pymunk's attribute hook (TypingAttrMixing.__setattr__) adds to every assignment.
-_SET_FORCE = pymunk.Body.__dict__["force"].fset
-_SET_TORQUE = pymunk.Body.__dict__["torque"].fset
 OBSTACLE_CATEGORY = 0b10
 
 
@@ -82,6 +79,7 @@ class Plant:
         self.robot_shape.elasticity = 0.0
         self.robot_shape.filter = pymunk.ShapeFilter(categories=ROBOT_CATEGORY)
         self.space.add(self.body, self.robot_shape)
+        self._calls = body_calls(self.body, self.space)  # the substep's reads and writes
 
         self.obstacles: dict[str, _Obstacle] = {}
         for shape in world.shapes:
@@ -205,7 +203,6 @@ class Plant:
         """Advance the world by dt [s]: due events, then `substeps` tyre/motor/pymunk steps."""
         self._apply_due_events()
         h = dt / self.substeps
-        body = self.body
         k_tyre, f_max = self.tyre_stiffness, self.traction_limit_n
         drive = self.drive
         radius = drive.p.wheel_radius_m
@@ -224,14 +221,22 @@ class Plant:
         gear, k_motor, r_ohm = p.gear_ratio, p.torque_constant_nm_a, p.resistance_ohm
         limit_a, b_visc, inertia = p.current_limit_a, p.viscous_friction_nm_s, p.inertia_kg_m2
         slip, traction = self.slip_m_s, self.traction_n
-        # The properties' setters themselves: pymunk's attribute hook adds a call to every `=`.
-        set_force, set_torque = _SET_FORCE, _SET_TORQUE
-        step = self.space.step
+        # The body's state and the step by chipmunk's own calls (sim/chipmunk.py): the same
+        # values as pymunk's properties, without a Python wrapper around each.
+        calls = self._calls
+        handle = calls.body
+        get_angle, get_velocity, get_omega = calls.angle, calls.velocity, calls.angular_velocity
+        set_force, set_torque = calls.set_force, calls.set_torque
+        if settled(self.space):  # nothing for `Space.step`'s bookkeeping: the C step alone
+            step, space = calls.step, calls.space
+        else:  # an event added or removed something this period
+            step, space = pymunk.Space.step, self.space
         for _ in range(self.substeps):
-            angle = body.angle
+            angle = get_angle(handle)
             c, s = math.cos(angle), math.sin(angle)
-            vwx, vwy = body.velocity
-            omega = body.angular_velocity
+            velocity = get_velocity(handle)
+            vwx, vwy = velocity.x, velocity.y
+            omega = get_omega(handle)
             vbx = c * vwx + s * vwy  # body velocity in the body frame
             vby = -s * vwx + c * vwy
             fx = fy = torque = 0.0  # net tyre force (body frame) and moment on the body
@@ -263,9 +268,9 @@ class Plant:
                 fy += force * dy
                 torque += rx * force * dy - ry * force * dx
             # world-frame force at the centre: tyres (rotated) minus the floor's drag
-            set_force(body, (c * fx - s * fy - drag_v * vwx, s * fx + c * fy - drag_v * vwy))
-            set_torque(body, torque - drag_w * omega)
-            step(h)
+            set_force(handle, (c * fx - s * fy - drag_v * vwx, s * fx + c * fy - drag_v * vwy))
+            set_torque(handle, torque - drag_w * omega)
+            step(space, h)
         self.t += dt
 
     # -- what can be observed ----------------------------------------------------------------------

@@ -20,6 +20,7 @@ import numpy as np
 import pymunk
 
 from omnilab.robot import Sonar
+from sim.chipmunk import RayCaster
 from sim.plant import ROBOT_CATEGORY, Plant
 from sim.worldfile import SonarSim
 
@@ -33,6 +34,7 @@ class SonarModel:
         self.params = params
         self.rng = np.random.default_rng(params.seed)
         self.filter = pymunk.ShapeFilter(mask=pymunk.ShapeFilter.ALL_MASKS() ^ ROBOT_CATEGORY)
+        self._rays = RayCaster(plant.space, self.filter)
         half = math.radians(sonar.beam_width_deg) / 2
         n = params.rays
         self.ray_offsets_rad = (
@@ -54,18 +56,17 @@ class SonarModel:
         axis = body.angle + tr.angle_rad
         max_r = self.sonar.max_range_m
         best: float | None = None
+        first = self._rays.first
         for off in self.ray_offsets_rad:
             dx, dy = math.cos(axis + off), math.sin(axis + off)
-            hit = self.plant.space.segment_query_first(
-                (ox, oy), (ox + dx * max_r, oy + dy * max_r), 0.0, self.filter
-            )
-            if hit is None or hit.shape is None:
+            hit = first((ox, oy), (ox + dx * max_r, oy + dy * max_r))
+            if hit is None:
                 continue
-            r = hit.alpha * max_r
+            alpha, nx, ny = hit
+            r = alpha * max_r
             if r <= 1e-9:
                 r = 0.0  # the transducer touches (or is inside) the obstacle
             else:
-                nx, ny = hit.normal
                 cos_inc = -(dx * nx + dy * ny)  # 1 when the ray meets the surface head on
                 if cos_inc < self.cos_grazing:
                     continue  # grazing: the echo goes elsewhere
