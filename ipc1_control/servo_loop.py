@@ -298,13 +298,15 @@ class ServoLoop:
             position = self._previous if self._previous is not None else self._targets
             return self._output(zeros, position, zeros, zeros)
         k = self.rad_per_count
-        position = tuple([c * k for c in counts])
+        n = self.n
+        position = tuple([counts[i] * k for i in range(n)])
         if self._previous is None:  # first sample: start at rest where the wheels are
             self._previous = position
             self._targets = position
             for c, q in zip(self.controllers, position, strict=True):
                 c.reset(q)
-        increment = tuple([q - q0 for q, q0 in zip(position, self._previous, strict=True)])
+        previous = self._previous
+        increment = tuple([position[i] - previous[i] for i in range(n)])
         self._previous = position
         self.odometer.update(increment)  # type: ignore[arg-type]  # any sequence of n floats
 
@@ -325,9 +327,11 @@ class ServoLoop:
             if j + 1 >= n:
                 self._landing_v = None
         elif self.enabled and self._ticks_left > 0:
-            self._targets = tuple([q + dq for q, dq in zip(self._targets, step, strict=True)])
+            targets = self._targets
+            self._targets = tuple([targets[i] + step[i] for i in range(n)])
             self._ticks_left -= 1
-            target_velocity = tuple([dq / self.tick_s for dq in step])
+            tick_s = self.tick_s
+            target_velocity = tuple([step[i] / tick_s for i in range(n)])
         else:
             target_velocity = zeros
 
@@ -338,11 +342,16 @@ class ServoLoop:
         elif self.enabled:
             dt, limit = self.tick_s + self._unmeasured_s, self.max_duty
             self._unmeasured_s = 0.0
-            wheels = zip(self.controllers, self._targets, position, target_velocity, strict=True)
+            controllers, targets = self.controllers, self._targets
             duty = tuple(
                 [
-                    saturate(float(c.update(q_ref, q, w_ref, dt)), limit)
-                    for c, q_ref, q, w_ref in wheels
+                    saturate(
+                        float(
+                            controllers[i].update(targets[i], position[i], target_velocity[i], dt)
+                        ),
+                        limit,
+                    )
+                    for i in range(n)
                 ]
             )
             self._last_duty = duty
@@ -371,7 +380,7 @@ class ServoLoop:
             increment,
             tuple([dq / tick_s for dq in increment]),
             target_velocity,
-            tuple([q_ref - q for q_ref, q in zip(targets, position, strict=True)]),
+            tuple([targets[i] - position[i] for i in range(len(targets))]),
             self.odometer.pose,
             self.kinematics,
         )
