@@ -298,15 +298,15 @@ class ServoLoop:
             position = self._previous if self._previous is not None else self._targets
             return self._output(zeros, position, zeros, zeros)
         k = self.rad_per_count
-        n = self.n
-        position = tuple([counts[i] * k for i in range(n)])
+        wheels = range(self.n)  # (the landing below has an `n` of its own: its tick count)
+        position = tuple([counts[i] * k for i in wheels])
         if self._previous is None:  # first sample: start at rest where the wheels are
             self._previous = position
             self._targets = position
             for c, q in zip(self.controllers, position, strict=True):
                 c.reset(q)
         previous = self._previous
-        increment = tuple([position[i] - previous[i] for i in range(n)])
+        increment = tuple([position[i] - previous[i] for i in wheels])
         self._previous = position
         self.odometer.update(increment)  # type: ignore[arg-type]  # any sequence of n floats
 
@@ -328,10 +328,10 @@ class ServoLoop:
                 self._landing_v = None
         elif self.enabled and self._ticks_left > 0:
             targets = self._targets
-            self._targets = tuple([targets[i] + step[i] for i in range(n)])
+            self._targets = tuple([targets[i] + step[i] for i in wheels])
             self._ticks_left -= 1
             tick_s = self.tick_s
-            target_velocity = tuple([step[i] / tick_s for i in range(n)])
+            target_velocity = tuple([step[i] / tick_s for i in wheels])
         else:
             target_velocity = zeros
 
@@ -351,7 +351,7 @@ class ServoLoop:
                         ),
                         limit,
                     )
-                    for i in range(n)
+                    for i in wheels
                 ]
             )
             self._last_duty = duty
