@@ -391,6 +391,31 @@ def test_disabled_loop_sends_zero_and_resumes_without_a_jump(robot: Robot) -> No
     np.testing.assert_allclose(out.duty, np.zeros(3), atol=1e-12)
 
 
+def test_a_landing_ramps_the_targets_to_rest_and_drives_every_tick(robot: Robot) -> None:
+    # land(v, T): n = ceil(T / tick) ticks, tick j moves the targets by v (n - 1 - j) / n tick,
+    # so over the ramp they move by v tick (n - 1) / 2 and then stand; every tick closes the
+    # loop (finite duties, the wheels driven towards the moving targets).
+    loop = ServoLoop.from_robot(robot)
+    counts = np.zeros(3)
+    loop.tick(counts, PeriodDisplacement.rest())
+    v = (2.0, -1.0, 0.5)  # [rad/s]
+    tick_s = loop.tick_s
+    loop.land(v, 0.05)
+    n = math.ceil(0.05 / tick_s - 1e-9)
+    assert loop.landing and n == 50
+    outs = [loop.tick(counts, PeriodDisplacement.rest()) for _ in range(n)]
+    assert not loop.landing
+    moved = np.array(loop.targets_rad)
+    np.testing.assert_allclose(moved, np.array(v) * tick_s * (n - 1) / 2, rtol=1e-12)
+    for j, out in enumerate(outs):
+        np.testing.assert_allclose(
+            out.target_velocity_rad_s, np.array(v) * (n - 1 - j) / n, rtol=1e-12, atol=1e-15
+        )
+        assert np.all(np.isfinite(out.duty)) and np.all(np.sign(out.duty) == np.sign(v))
+    after = loop.tick(counts, PeriodDisplacement.rest())
+    np.testing.assert_array_equal(after.target_rad, moved)  # at rest
+
+
 def test_bad_encoder_sample_is_dropped_with_zero_duty(robot: Robot) -> None:
     loop = ServoLoop.from_robot(robot)
     loop.tick(np.zeros(3), PeriodDisplacement.rest())
