@@ -172,6 +172,11 @@ class JogController:
         self._age_s = math.inf
         self._vx = self._vy = self._omega = 0.0
 
+    def rest(self) -> None:
+        """The ramp at rest, the command and its deadman kept: the next `step` ramps up from
+        zero towards what is still asked (the wheels were held and landed meanwhile)."""
+        self._vx = self._vy = self._omega = 0.0
+
     @property
     def active_command(self) -> JogCommand:
         """The command in force now (STOP once the deadman has expired)."""

@@ -727,6 +727,14 @@ class JogStep:
                 self.active = False
             return
         twist = jog.step(self.period_s)
+        if self.c.drive_lost or self.c.landing:
+            # The wheels are held, or landing to rest from a hold: the servo discards what
+            # kinematics delivers meanwhile, so a ramp that ran on would meet wheels at rest at
+            # full jog speed when the landing ends, a step the loop answers at full duty with
+            # the tyres slipping (and current the body's motion does not explain: the overload
+            # check's e-stop). The ramp waits at rest; the key and its deadman run on.
+            jog.rest()
+            twist = jog.twist
         active = not jog.at_rest or jog.asked
         if active:
             self.planning.set_jog(twist)

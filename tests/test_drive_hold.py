@@ -17,7 +17,7 @@ import math
 import signal
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ from ipc1_harness import Rig, SimDrive
 from ipc1_control.bases import Mode
 from ipc1_control.commands import parse_command
 from ipc1_control.executive import DRIVE_LOST
+from ipc1_control.jog import JogCommand
 from link.bus import DriveState
 from omnilab.errors import ConfigError
 from omnilab.robot import Robot, load_robot
@@ -361,6 +362,51 @@ def test_a_hold_at_cruise_lands_within_the_braking_limit_and_ends_on_target(
     pose = rig.c.system.pose
     assert math.hypot(x - pose.x_m, y - pose.y_m) < 0.002
     assert math.hypot(x - 1.0, y) < 0.005
+
+
+def test_a_jog_held_through_a_hold_comes_back_from_rest_without_sliding(robot: Robot) -> None:
+    # A full-speed jog, the key repeating within its deadman all along, and IPC-1 away 50 ms
+    # (a hold): the servo lands the wheels to rest and discards what kinematics delivers
+    # meanwhile. The jog must ramp up again from rest once the landing is over: had its ramp
+    # run on (the bug: it did, from the next key repeat), the wheels at rest would meet the
+    # full jog speed at once, the loop answer at full duty and the tyres slide (and the
+    # overload check see current the body's motion does not explain: a false e-stop).
+    # Sliding is a tyre force at its grip limit f_max = mu m g / n with the rim speed running
+    # away from the ground: below it the tyre's slip is its force over its stiffness, at most
+    # f_max / k. The jog's acceleration (limits.max_accel_m_s2 = 1 m/s^2) needs a fraction of
+    # mu g = 7.8 m/s^2, so a ramp from rest never slides.
+    rig = Rig(robot)
+    rig.run(0.1)
+    rig.c.jog.set_speed(robot.limits.max_speed_m_s)
+    creep_max_m_s = rig.plant.traction_limit_n / rig.plant.tyre_stiffness
+
+    k = 0
+
+    def jog(seconds: float, until: Callable[[], bool] = lambda: False) -> float:
+        """Jog forward, the key repeated every 50 ms; the worst tyre slip [m/s]."""
+        nonlocal k
+        worst = 0.0
+        for _ in range(round(seconds / rig.dt)):
+            if k % 50 == 0:
+                rig.c.jog.command(JogCommand.FORWARD)
+            k += 1
+            rig.step()
+            worst = max(worst, *map(abs, rig.plant.slip_m_s))
+            if until():
+                break
+        return worst
+
+    jog(1.5)  # at full speed: max_speed / max_accel = 0.85 s of ramp
+    assert rig.plant.truth().vx == pytest.approx(robot.limits.max_speed_m_s, rel=0.02)
+    _ipc1_away(rig, 50)
+    # The catch-up, the hold and the landing (its braking is test_a_hold_at_cruise_...'s).
+    jog(2.0, lambda: bool(events(rig, "drive_back")) and not rig.c.landing)
+    assert len(events(rig, "drive_lost")) == 1 and len(events(rig, "drive_back")) == 1
+    assert rig.plant.truth().vx < 0.05  # landed
+    worst = jog(2.0)  # the ramp back up to full speed
+    assert not events(rig, "estop")
+    assert worst <= creep_max_m_s * (1 + 1e-9), (worst, creep_max_m_s)
+    assert rig.plant.truth().vx == pytest.approx(robot.limits.max_speed_m_s, rel=0.02)
 
 
 def test_ipc1_away_shorter_than_the_timeout_is_no_hold(robot: Robot) -> None:
