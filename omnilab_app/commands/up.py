@@ -266,11 +266,14 @@ def run(args: argparse.Namespace) -> int:
         if args.no_console:
             start_all()
             wait_alive(sup, robot, sup.names, args.timeout)
-            print("omnilab up: all processes up; ctrl+c stops them")
             # Our own handler for ctrl+c too: started in the background by a script, SIGINT
             # comes ignored (POSIX), and Python keeps it so.
             old[signal.SIGINT] = signal.signal(signal.SIGINT, on_signal)
             try:
+                # Said inside the try: a script that stops us as soon as it reads this line
+                # (tests/test_launcher.py does) gets the clean stop, exit 0, not the
+                # KeyboardInterrupt of a signal that landed before the try (exit 130).
+                print("omnilab up: all processes up; ctrl+c stops them")
                 while True:
                     time.sleep(0.5)
                     for name, info in sup.poll().items():
