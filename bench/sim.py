@@ -62,7 +62,7 @@ def _chipmunk_calls(rounds: int) -> dict[str, Any]:
     space.add(body, pymunk.Circle(body, 0.25), wall)
     space.step(5e-4)
     direct = chipmunk.body_calls(body, space)
-    public = chipmunk._public(body, space)
+    public = chipmunk.public_calls(body, space)
     rays = chipmunk.RayCaster(space, pymunk.ShapeFilter())
 
     def substeps(calls: chipmunk.BodyCalls) -> float:
@@ -90,13 +90,16 @@ def _chipmunk_calls(rounds: int) -> dict[str, Any]:
             rays.first((0.0, 0.0), (5.0, 0.1))
         return (time.perf_counter() - t0) / rounds * 1e6
 
-    best = {"substep_public_us": substeps(public), "substep_direct_us": substeps(direct)}
-    best |= {"ray_public_us": ray_public(), "ray_direct_us": ray_direct()}
-    for _ in range(2):  # best of three, each alternated: this machine's speed wanders
-        best["substep_public_us"] = min(best["substep_public_us"], substeps(public))
-        best["substep_direct_us"] = min(best["substep_direct_us"], substeps(direct))
-        best["ray_public_us"] = min(best["ray_public_us"], ray_public())
-        best["ray_direct_us"] = min(best["ray_direct_us"], ray_direct())
+    timings = {
+        "substep_public_us": lambda: substeps(public),
+        "substep_direct_us": lambda: substeps(direct),
+        "ray_public_us": ray_public,
+        "ray_direct_us": ray_direct,
+    }
+    best = dict.fromkeys(timings, float("inf"))
+    for _ in range(3):  # best of three, the four alternated: this machine's speed wanders
+        for name, timed in timings.items():
+            best[name] = min(best[name], timed())
     return {
         **best,
         "direct_in_use": direct.direct and rays.direct,

@@ -3,15 +3,16 @@
 Each pymunk property and `Space.step` wraps one C call in Python: a `Vec2d` built for every
 velocity read, an assert per force written, a try/finally, four container sweeps and a callback
 loop per step. The plant reads three and writes two of them and steps once per substep, 2000
-substeps a simulated second, and the sonar casts 40 rays a firing: on this machine a substep's
-six calls took 13 us through the properties and 4 us as the C calls themselves
-(bench/chipmunk.py), a tenth of the whole virtual run.
+substeps a simulated second, and the sonar casts 600 rays a simulated second (9 a ping): on this
+machine, in a slow phase, a substep's six calls took 8.4 us through the properties and 3.4 us as
+the C calls themselves, a ray 8.1 and 2.6 us (bench/sim.py, `chipmunk_calls`): about 12 us of the
+virtual run's 160 a simulated millisecond.
 
 The C library under pymunk (its cffi `lib`, and each object's `_body` / `_space` handle) is
 pymunk's private API: this module is the one place that reaches it. It checks at import that
-the calls are there and read what the public properties read, and otherwise hands out the
-public properties themselves, so a pymunk that changes them is slower, never wrong. The tests
-hold both sets of calls to the same bits (tests/test_chipmunk.py).
+the calls are there, and for each body that its handle reads what the public properties read,
+and otherwise hands out the public properties themselves, so a pymunk that changes them is
+slower, never wrong. The tests hold both sets of calls to the same bits (tests/test_chipmunk.py).
 """
 
 from __future__ import annotations
@@ -41,7 +42,9 @@ class BodyCalls:
     direct: bool  # the C calls (True) or pymunk's public properties (False)
 
 
-def _public(body: pymunk.Body, space: pymunk.Space) -> BodyCalls:
+def public_calls(body: pymunk.Body, space: pymunk.Space) -> BodyCalls:
+    """pymunk's own properties and `Space.step` as `BodyCalls`: the fallback, and the reference
+    the direct calls are held to."""
     props = pymunk.Body.__dict__
     return BodyCalls(
         body=body,
@@ -105,7 +108,7 @@ _LIB = _library()
 def body_calls(body: pymunk.Body, space: pymunk.Space) -> BodyCalls:
     """The C calls on `body` in `space` where this pymunk has them, its properties otherwise."""
     direct = None if _LIB is None else _direct(_LIB, body, space)
-    return direct if direct is not None else _public(body, space)
+    return direct if direct is not None else public_calls(body, space)
 
 
 def settled(space: pymunk.Space) -> bool:

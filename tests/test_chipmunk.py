@@ -101,7 +101,7 @@ def test_a_plant_on_direct_calls_moves_bit_for_bit_as_on_the_properties() -> Non
     robot = load_robot()
     direct, public = Plant(robot, world), Plant(robot, world)
     assert direct._calls.direct
-    public._calls = chipmunk._public(public.body, public.space)
+    public._calls = chipmunk.public_calls(public.body, public.space)
     (a, contacts), (b, _) = _drive(direct, 1500), _drive(public, 1500)
     assert a == b
     assert len(direct.events_applied) == 2 and contacts > 100  # the events and the walls met
