@@ -291,9 +291,12 @@ class Controller:
         now = tick.t if self._now is None else self._now()
         away = False  # this state follows the last one used after a long world-time gap
         fresh = state is not None and state.seq != self._state_seq and len(state.counts) == self.n
+        world_ticks = 0  # servo ticks of world time the counts moved on (0: none new)
         if fresh and state is not None:  # (fresh implies a state; said again for the type)
             last_t, last_counts = self._state_world_t, self._last_counts
             gap_s = math.inf if last_t is None else state.t - last_t
+            # (the first state, or a restarted world whose clock began again: one tick on)
+            world_ticks = max(1, round(gap_s / self.servo_dt_s)) if 0.0 < gap_s < math.inf else 1
             if last_counts is not None and gap_s > self.drive_timeout_s + 1e-9:
                 away = True
             elif self.drive_lost and last_counts is not None:
@@ -345,11 +348,28 @@ class Controller:
                 back = True  # this tick still disabled: the servo lands on fresh counts
             else:
                 self.servo.disable()
-        out = self.servo.tick(self._last_counts, self.system.displacement, fresh=fresh)
+        # IPC-1's ticks already due after this one (its scheduler catching up after a stall).
+        due_ticks = int((now - tick.t) / self.servo_dt_s) if now > tick.t else 0
+        out = self.servo.tick(
+            self._last_counts,
+            self.system.displacement,
+            world_ticks=world_ticks,
+            due_ticks=due_ticks,
+        )
         self.drive.send_duties(out.duties, tick.t)
-        if self.servo.enabled:
+        if fresh and not self.drive_lost and self.servo.lag_ticks >= self.drive_timeout_ticks:
+            # The world runs, but drive_timeout_s behind IPC-1's clock (starved, slower than
+            # real time): the plan is that far ahead of the wheels. Hold, as for a quiet bus.
+            self._drive_lost(tick.t, "world behind", since=self._last_state_t)
+            self._states_in_hold = 0
+            self.servo.disable()
+        measured_dt_s = self.servo.controller_dt_s
+        if self.servo.enabled and measured_dt_s > 0.0:
+            # On the world's time line, as the servo: only a tick that closed the loop on a new
+            # measurement, over the world time since the last (a starved world's 40 ms of
+            # states are not 0.2 s of IPC-1's ticks).
             trip = self.overload.update(
-                self.servo_dt_s,
+                measured_dt_s,
                 out.following_errors_rad,
                 self._current,
                 out.velocities_rad_s,
@@ -395,9 +415,11 @@ class Controller:
     def _drive_lost(self, t_s: float, why: str, *, since: float) -> None:
         """No drive state used for drive_timeout_s: hold (zero duties, jog halted), say so.
 
-        `why`: "no state" (the bus was quiet), "ipc1 late" (IPC-1 was away, the world ran on) or
+        `why`: "no state" (the bus was quiet), "ipc1 late" (IPC-1 was away, the world ran on),
         "world ahead" (the world ran that much world time in a burst between two ticks of
-        IPC-1, catching up after a stall of its own: the robot ran on the last duties as well);
+        IPC-1, catching up after a stall of its own: the robot ran on the last duties as well)
+        or "world behind" (states come, but the world's time fell that far behind IPC-1's
+        clock: a starved world running slower than real time);
         `since`: IPC-1's clock time of the last state before the spell.
         """
         self.drive_lost = True

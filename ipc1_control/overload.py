@@ -234,7 +234,7 @@ class OverloadMonitor:
         # H = box (*) box is a trapezoid over 2 box - 1 ticks. Applied to running sums it needs
         # only sums of box values of a ring holding the last 2 box + 1 of them (see _estimate).
         self._ring_len = 2 * self.box + 1
-        self._load_n = max(1, round(config.time_s / (eval_every * tick_s)))
+        self._load_n = max(1, round(config.time_s / (eval_every * self.sample_s)))
         self._cleared()
         self._trip: OverloadTrip | None = None
 
@@ -250,7 +250,7 @@ class OverloadMonitor:
         self._filled = 0  # samples since the history (re)started: the window is whole at length
         self._model_samples = 0  # consecutive samples with duties: the model's window is whole
         self._bad_until = [0] * n  # a non-finite sample is in the window until this sample
-        self._calls = 0  # update() calls: the estimate runs every eval_every of them
+        self._eval_block = 0  # samples // eval_every at the last estimate (one per block)
         self._last_seq: int | None = None  # the drive state's seq of the newest sample
         self._last_current: Sequence[float] = [0.0] * n  # its currents (to interpolate over)
         self._pending_v = [0.0] * n  # voltages of the duties sent since the newest sample
@@ -432,7 +432,7 @@ class OverloadMonitor:
             self._samples += 1
             self._filled += 1
             self._model_samples += 1
-            return self._evaluate(dt, due, following_error_rad, current_a)
+            return self._evaluate(due, following_error_rad, current_a)
         for w in range(self.n):
             # `not (x <= limit)` is True for NaN: a broken measurement counts as above.
             t = err_timers[w] = err_timers[w] + dt if not abs(errs[w]) <= err_limit else 0.0
@@ -451,27 +451,31 @@ class OverloadMonitor:
                 # clamp(u, +-max_duty) Vs; NaN gives the saturated value (it cannot hide a load)
                 pending[w] += (top if not u <= top else -top if u < -top else u) * vs
             self._pending_n += 1
-        return self._evaluate(dt, due, following_error_rad, current_a)
+        return self._evaluate(due, following_error_rad, current_a)
 
     def _evaluate(
         self,
-        dt: float,
         due: bool,
         following_error_rad: Sequence[float] | np.ndarray,
         current_a: Sequence[float] | np.ndarray,
     ) -> OverloadTrip | None:
-        """Every eval_every calls the load estimate and its mean; then the trip, if one is due."""
+        """Every eval_every samples (world steps) the load estimate and its mean; then the
+        trip, if one is due. On the world's time line, as the samples: a starved world's few
+        states are not averaged as though they were time_s of them."""
         c = self.config
         load_timers = self._timers_s[2]
         trip_s = c.time_s - _EPS_S
-        self._calls += 1
-        if self._filled >= self._ring_len and self._calls % self.eval_every == 0:
+        block = self._samples // self.eval_every
+        due_estimate = block != self._eval_block and self._filled >= self._ring_len
+        self._eval_block = block
+        if due_estimate:
             self._estimate()
             # The load of the currents averaged over time_s (the last `_load_n` estimates): a
             # push is sustained; the servo's ripple at a wall is no reason to start counting
             # again, and averaging before taking the load keeps an oscillating explanation
             # (a slipping wheel's speed ringing) from biasing it low.
-            step, limit, n_avg = dt * self.eval_every, c.load_current_limit_a, self._load_n
+            step = self.eval_every * self.sample_s
+            limit, n_avg = c.load_current_limit_a, self._load_n
             slot = self._load_count % n_avg
             self._load_count += 1
             for w, estimate in enumerate(self._last_estimate):

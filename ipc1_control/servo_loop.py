@@ -139,11 +139,14 @@ class ServoLoop:
         subdivisions: int,
         max_duty: float,
         odometer: Odometer | None = None,
+        max_lag_ticks: int = 50,
     ) -> None:
         if len(controllers) != kinematics.wheel_count:
             raise ValueError(f"{len(controllers)} controllers for {kinematics.wheel_count} wheels")
-        if subdivisions < 1 or tick_s <= 0 or counts_per_wheel_rev <= 0:
-            raise ValueError("subdivisions, tick_s and counts_per_wheel_rev must be positive")
+        if subdivisions < 1 or tick_s <= 0 or counts_per_wheel_rev <= 0 or max_lag_ticks < 1:
+            raise ValueError(
+                "subdivisions, tick_s, counts_per_wheel_rev and max_lag_ticks must be positive"
+            )
         self.kinematics = kinematics
         self.controllers = list(controllers)
         self.odometer = odometer if odometer is not None else Odometer(kinematics)
@@ -155,7 +158,18 @@ class ServoLoop:
         self.n = n
         # Per-wheel state as tuples of plain floats: at n = 3 Python float arithmetic is several
         # times cheaper than numpy's per-call overhead, and the loop runs every millisecond.
-        self._targets: tuple[float, ...] = (0.0,) * n
+        self._targets: tuple[float, ...] = (0.0,) * n  # at the world's time: what the PID sees
+        self._plan: tuple[float, ...] = (0.0,) * n  # the plan's targets at IPC-1's newest tick
+        # The plan's targets and target speeds of IPC-1's last max_lag_ticks + 1 ticks (a ring
+        # indexed by tick count), so that a world behind IPC-1's clock gets the targets of its
+        # own time; `_lag`: IPC-1 ticks the world's time is behind (negative: ahead).
+        self.max_lag_ticks = max_lag_ticks
+        self._ring_len = max_lag_ticks + 1
+        self._plan_ring: list[tuple[float, ...]] = [self._plan] * self._ring_len
+        self._speed_ring: list[tuple[float, ...]] = [self._plan] * self._ring_len
+        self._count = 0  # IPC-1 ticks the plan has advanced (the ring's newest index)
+        self._lag = 0
+        self.lag_clamped = 0  # ticks the world was further behind than the ring holds
         self._previous: tuple[float, ...] | None = None  # wheel angles at the previous tick
         self._step: tuple[float, ...] = (0.0,) * n  # target increment per tick of the period
         self._zeros: tuple[float, ...] = (0.0,) * n
@@ -167,8 +181,10 @@ class ServoLoop:
         self._landing_j = 0  # ticks of it done
         self.periods_cut_short = 0  # a new period arrived before the last one was fully output
         self._last_duty: tuple[float, ...] = (0.0,) * n  # the duty of the last measured tick
-        self._unmeasured_s = 0.0  # time since the controllers last saw a new measurement [s]
-        self.held_ticks = 0  # ticks without a new measurement, the last duty held
+        self._pending_s = 0.0  # world time measured since the controllers last ran [s]
+        self._target_velocity: tuple[float, ...] = (0.0,) * n  # the last tick's [rad/s]
+        self.held_ticks = 0  # ticks the controllers did not run, the last duty held
+        self.controller_dt_s = 0.0  # world time the controllers ran over this tick (0: held)
         self.bad_inputs = 0  # ticks with non-finite counts or a bad displacement (dropped)
 
     @classmethod
@@ -182,6 +198,10 @@ class ServoLoop:
             tick_s=rates.servo_period_s,
             subdivisions=rates.ticks(rates.kinematics_period_s),
             max_duty=robot.amplifier.max_duty,
+            # IPC-1 holds once the world is drive_timeout_s behind (the executive): the ring
+            # keeps a period more than that.
+            max_lag_ticks=rates.ticks(robot.amplifier.drive_timeout_s)
+            + rates.ticks(rates.kinematics_period_s),
         )
 
     # -- control -------------------------------------------------------------------------------
@@ -203,9 +223,9 @@ class ServoLoop:
         """Resume closed-loop control from where the wheels are now (after reset)."""
         self.enabled = True
         self._last_duty = self._zeros
-        self._unmeasured_s = 0.0
+        self._pending_s = 0.0
         if self._previous is not None:
-            self._targets = self._previous
+            self._sync(self._previous)
             for c, q in zip(self.controllers, self._previous, strict=True):
                 c.reset(q)
 
@@ -214,7 +234,22 @@ class ServoLoop:
         odometer pose (a replan) must start where the targets are, or the following error of
         that moment stays in the targets as an offset to the end (1.4 mm after a drive hold)."""
         if self._previous is not None:
-            self._targets = self._previous
+            self._sync(self._previous)
+
+    def _sync(self, targets: tuple[float, ...]) -> None:
+        """Plan and targets at `targets`, the world's time taken to be IPC-1's (lag 0)."""
+        self._targets = self._plan = targets
+        self._lag = 0
+        k = self._count % self._ring_len
+        self._plan_ring[k] = targets
+        self._speed_ring[k] = self._zeros
+
+    @property
+    def lag_ticks(self) -> int:
+        """How many of IPC-1's ticks the world's time is behind (negative: ahead, while
+        IPC-1 catches up): the targets the controllers see are the plan's of that many ticks
+        ago."""
+        return self._lag
 
     def land(self, velocities_rad_s: Sequence[float], ramp_s: float) -> None:
         """Enable at the measured angles with targets moving at `velocities_rad_s` [rad/s],
@@ -278,17 +313,26 @@ class ServoLoop:
         encoder_counts: Sequence[int] | np.ndarray,
         displacement: PeriodDisplacement,
         *,
-        fresh: bool = True,
+        world_ticks: int = 1,
+        due_ticks: int = 0,
     ) -> ServoOutput:
         """One servo tick: measurement -> odometer; period subdivision -> targets -> duties.
 
-        `fresh`: the counts are a new measurement. A tick without one (the drive bus late, the
-        world stalled) still advances the targets, so no displacement is lost, but holds the
-        last duty instead of running the controllers on an old position: against a position
-        that stands still while the targets move on, a PID's error and integral grow, its
-        damping sees no speed, and the duty it sends, applied once the world runs again, is a
-        lurch. The next fresh tick runs the controllers over the whole time since the last one
-        (its dt), so the speed they estimate is the true one.
+        `world_ticks`: how many servo ticks of the world's time the counts moved on since the
+        previous call's (1: a new measurement one tick on, the usual case; 0: the same one
+        again, the drive bus late or the world stalled; more: the world ran steps between two
+        of IPC-1's ticks). `due_ticks`: IPC-1's ticks already due after this one (its scheduler
+        catching up).
+
+        The plan advances one part a tick on IPC-1's clock; the controllers compare the
+        measurement with the plan's targets of the measurement's own time. A world behind
+        IPC-1's clock (stalled, or running slow) gets the targets of `lag_ticks` ago, so the
+        wheels are never driven after a plan that ran on while they could not move; a world
+        ahead (IPC-1 late) waits, the last duty held, until the ticks IPC-1 runs back to back
+        bring the plan to its time. Without a new measurement the last duty is held; the next
+        runs the controllers over the world time since the last (their dt). Why: a PID fed a
+        position that stands still while its targets move on winds up, and the world that
+        wakes (or catches up its steps) with that duty lurches (docs/IPC1.md).
         """
         counts = self._measure(encoder_counts)
         zeros = self._zeros
@@ -302,7 +346,7 @@ class ServoLoop:
         position = tuple([counts[i] * k for i in wheels])
         if self._previous is None:  # first sample: start at rest where the wheels are
             self._previous = position
-            self._targets = position
+            self._sync(position)
             for c, q in zip(self.controllers, position, strict=True):
                 c.reset(q)
         previous = self._previous
@@ -312,36 +356,26 @@ class ServoLoop:
 
         if displacement.period != self._period:
             self._start_period(displacement)
-        step = self._step
-        landing = self._landing_v
-        if landing is not None and self.enabled:
-            self._ticks_left = 0  # what kinematics delivers meanwhile is discarded
-            j, n = self._landing_j, self._landing_n
-            scale = (n - 1 - j) / n
-            target_velocity = tuple([w * scale for w in landing])
-            dt_s = self.tick_s
-            self._targets = tuple(
-                [q + w * dt_s for q, w in zip(self._targets, target_velocity, strict=True)]
-            )
-            self._landing_j = j + 1
-            if j + 1 >= n:
-                self._landing_v = None
-        elif self.enabled and self._ticks_left > 0:
-            targets = self._targets
-            self._targets = tuple([targets[i] + step[i] for i in wheels])
-            self._ticks_left -= 1
-            tick_s = self.tick_s
-            target_velocity = tuple([step[i] / tick_s for i in wheels])
-        else:
-            target_velocity = zeros
+        s = world_ticks if world_ticks > 0 else 0
+        tick_s = self.tick_s
+        ready = False  # the targets are at the newest measurement's time: run the controllers
+        if self.enabled:
+            self._pending_s += s * tick_s
+            if self._landing_v is not None:
+                self._land_steps(s)
+                ready = self._pending_s > 0.0
+            else:
+                ready = self._follow_plan(s, due_ticks)
+        target_velocity = self._target_velocity
 
-        if self.enabled and not fresh:
+        if self.enabled and not ready:
             duty = self._last_duty
-            self._unmeasured_s += self.tick_s
             self.held_ticks += 1
+            self.controller_dt_s = 0.0
         elif self.enabled:
-            dt, limit = self.tick_s + self._unmeasured_s, self.max_duty
-            self._unmeasured_s = 0.0
+            dt, limit = self._pending_s, self.max_duty
+            self._pending_s = 0.0
+            self.controller_dt_s = dt
             controllers, targets = self.controllers, self._targets
             duty = tuple(
                 [
@@ -358,12 +392,63 @@ class ServoLoop:
         else:
             duty = zeros
             self._last_duty = zeros
-            self._unmeasured_s = 0.0
+            self._pending_s = 0.0
+            self.controller_dt_s = 0.0
             self._ticks_left = 0  # periods arriving while disabled are discarded, not replayed
-            self._targets = position
+            self._target_velocity = target_velocity = zeros
+            self._sync(position)
             for c, q in zip(self.controllers, position, strict=True):
                 c.reset(q)
         return self._output(duty, position, increment, target_velocity)
+
+    def _follow_plan(self, s: int, due_ticks: int) -> bool:
+        """Advance the plan one part (IPC-1's tick) and the world `s` ticks; set the targets to
+        the plan's at the world's time. True when they are at it (the controllers may run)."""
+        plan, step = self._plan, self._step
+        if self._ticks_left > 0:
+            self._plan = plan = tuple([plan[i] + step[i] for i in range(self.n)])
+            self._ticks_left -= 1
+            tick_s = self.tick_s
+            speed = tuple([v / tick_s for v in step])
+        else:
+            speed = self._zeros
+        count = self._count + 1
+        self._count = count
+        length = self._ring_len
+        self._plan_ring[count % length] = plan
+        self._speed_ring[count % length] = speed
+        lag = self._lag + 1 - s
+        if lag < -due_ticks:  # the world ahead of every tick IPC-1 has due: nothing to wait for
+            lag = -due_ticks
+        if lag > self.max_lag_ticks:
+            lag = self.max_lag_ticks
+            self.lag_clamped += 1
+        self._lag = lag
+        if lag <= 0:  # (the world ahead: the newest targets, the controllers wait for the rest)
+            self._targets, self._target_velocity = plan, speed
+            return lag == 0 and self._pending_s > 0.0
+        i = (count - lag) % length
+        self._targets, self._target_velocity = self._plan_ring[i], self._speed_ring[i]
+        return self._pending_s > 0.0
+
+    def _land_steps(self, s: int) -> None:
+        """`s` ticks of the landing ramp (one per tick of world time; it ends at rest)."""
+        self._ticks_left = 0  # what kinematics delivers meanwhile is discarded
+        landing = self._landing_v
+        assert landing is not None
+        n, tick_s = self._landing_n, self.tick_s
+        targets = self._targets
+        for _ in range(s):
+            j = self._landing_j
+            scale = (n - 1 - j) / n
+            velocity = tuple([w * scale for w in landing])
+            targets = tuple([q + w * tick_s for q, w in zip(targets, velocity, strict=True)])
+            self._target_velocity = velocity
+            self._landing_j = j + 1
+            if j + 1 >= n:
+                self._landing_v = None
+                break
+        self._sync(targets)
 
     def _output(
         self,

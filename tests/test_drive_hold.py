@@ -116,7 +116,17 @@ def test_late_ticks_back_to_back_or_a_clock_gap_alone_are_no_hold(robot: Robot) 
     for i in range(25):
         rig.c.servo_task(Tick(index=10_000 + i, t=rig.clock.now(), period_s=dt))
     assert rig.c.stale_drive_ticks == 25 and not rig.c.drive_lost
+    # Then the world catches up the same 25 steps (its own scheduler's catch-up, ~80 us a step),
+    # with the duty IPC-1 held, and IPC-1 ticks once in the middle of it: no two states it uses
+    # are 20 ms of world time apart, and the world's time is IPC-1's again.
     drive.quiet = False
+    for steps in (13, 12):
+        for _ in range(steps):
+            rig.plant.step(dt)
+            rig.seq += 1
+            drive.state = rig.plant.drive_state(rig.seq, rig.seq, False)
+        if steps == 13:
+            rig.sched.step()
     rig.run(0.01)
     drive.quiet = True
     # Both processes descheduled 50 ms together, IPC-1 wakes first: one tick sees an old state
@@ -275,6 +285,15 @@ def _world_ahead(rig: Rig, ms: int) -> None:
         rig.drive.state = rig.plant.drive_state(rig.seq, rig.seq, False)
 
 
+def _world_starved(rig: Rig, ms: int, every: int) -> None:
+    """The world process starved (beside CPU hogs one made a step every 5-20 ms): for `ms` of
+    IPC-1's ticks the world steps once every `every` of them, each state one step on."""
+    for i in range(1, ms + 1):
+        rig.sched.step()
+        if i % every == 0:
+            _world_ahead(rig, 1)
+
+
 def _ipc1_away(rig: Rig, ms: int) -> None:
     """IPC-1 descheduled: the world runs on with the last duties (its 50 ms watchdog not
     reached), then IPC-1's scheduler finds itself late (catch-up or resync, as on a real clock)."""
@@ -325,7 +344,7 @@ def test_a_hold_mid_arc_leaves_no_offset_in_where_the_mission_ends(
     assert math.hypot(held[0] - reference[0], held[1] - reference[1]) < 0.0002, (held, reference)
 
 
-@pytest.mark.parametrize("spell", ["world frozen", "ipc1 away", "world ahead"])
+@pytest.mark.parametrize("spell", ["world frozen", "ipc1 away", "world ahead", "world starved"])
 def test_a_hold_at_cruise_lands_within_the_braking_limit_and_ends_on_target(
     robot: Robot, spell: str
 ) -> None:
@@ -341,13 +360,21 @@ def test_a_hold_at_cruise_lands_within_the_braking_limit_and_ends_on_target(
         _world_frozen(rig, drive, 50)
     elif spell == "ipc1 away":
         _ipc1_away(rig, 50)
-    else:
+    elif spell == "world ahead":
         _world_ahead(rig, 50)
+    else:  # one world step in 3 ticks: its time falls 2 ms behind every 3, 20 after ~30 ticks
+        _world_starved(rig, 60, 3)
     assert _peak_decel_m_s2(rig, 0.5) < 2.0
     (lost,) = events(rig, "drive_lost")
     # Which way round it was: no state on IPC-1's clock; 50 ms of world time between two states
-    # and as long on IPC-1's clock; or only in world time (IPC-1 on time, 1 ms between them).
-    why = {"world frozen": "no state", "ipc1 away": "ipc1 late", "world ahead": "world ahead"}
+    # and as long on IPC-1's clock; or only in world time (IPC-1 on time, 1 ms between them);
+    # or states coming, but the world's time 20 ms behind IPC-1's clock.
+    why = {
+        "world frozen": "no state",
+        "ipc1 away": "ipc1 late",
+        "world ahead": "world ahead",
+        "world starved": "world behind",
+    }
     assert lost["why"] == why[spell]
     (back,) = events(rig, "drive_back")
     # It landed from the speed it had: 0.3 m/s along x is 0.3 cos(30) / 0.05 = 5.2 rad/s on

@@ -282,6 +282,31 @@ def test_a_held_wheel_with_the_pids_current_trips_as_a_stall_within_time_s_and_t
     assert ev.as_dict()["sensor_a"] == pytest.approx(2.0, abs=1e-9)
 
 
+@pytest.mark.parametrize("bunch", [1, 10])
+def test_a_held_wheel_trips_after_time_s_of_world_time_however_the_states_come(
+    robot: Robot, drive: Drive, bunch: int
+) -> None:
+    # The executive updates the monitor on each new drive state, with the world time since the
+    # last (its seq says how many world steps): one step a call when on time, `bunch` of them
+    # when the states come bunched (a starved receiver, a world catching up). The same held
+    # wheel as above (2.0 A, nothing turning) trips as a stall within the same world time:
+    # time_s after the 40 ms window has filled, give or take one estimate (10 steps) and one
+    # bunch. (Estimating every 10 calls instead of every 10 world steps, bunched states gave
+    # one estimate every 100 ms, averaged over 2 s.)
+    ov = robot.overload
+    mon = OverloadMonitor.from_robot(robot)
+    held = [0.0, 2.0, 0.0]
+    duty = [drive.duty(i, 0.0) for i in held]
+    dt = bunch * DT
+    seq, trip = 0, None
+    while trip is None and seq < 2000:
+        seq += bunch
+        trip = mon.update(dt, [0.0, 0.0, 0.0], held, [0.0, 0.0, 0.0], duty, seq)
+    assert trip is not None and trip.reason == "stall" and trip.wheel == "w2"
+    world_s = seq * DT
+    assert ov.time_s <= world_s <= ov.time_s + 2 * ov.window_s + 0.010 + dt + 1e-9, world_s
+
+
 def test_a_held_wheel_at_full_duty_trips_the_motor_protection_at_time_s(
     robot: Robot, feed: Feed
 ) -> None:
@@ -601,6 +626,23 @@ def _bunched_states(every: int) -> Callable[[Rig], None]:
     return step
 
 
+def _starved_world(every: int, spell: int, one_in: int) -> Callable[[Rig], None]:
+    """IPC-1 on time; every `every` ticks the world starts a spell of `spell` ticks in which it
+    makes one step in `one_in` ticks (a starved world process, slower than real time)."""
+    count = [0]
+
+    def step(rig: Rig) -> None:
+        count[0] += 1
+        phase = count[0] % every
+        rig.sched.step()
+        if phase >= spell or phase % one_in == 0:
+            rig.plant.step(rig.dt)
+            rig.seq += 1
+            rig.drive.state = rig.plant.drive_state(rig.seq, rig.seq, False)
+
+    return step
+
+
 @pytest.mark.parametrize(
     "how",
     [
@@ -609,6 +651,7 @@ def _bunched_states(every: int) -> Callable[[Rig], None]:
         "35 ms late every 200 ms",
         "states in 10 ms bunches",
         "states in 15 ms bunches",
+        "a world at 1/6 speed 0.4 s in 1 s",
     ],
 )
 def test_full_speed_jog_with_abrupt_reversals_never_trips(robot: Robot, how: str) -> None:
@@ -618,16 +661,27 @@ def test_full_speed_jog_with_abrupt_reversals_never_trips(robot: Robot, how: str
     # biased, but not the model's current from the duties (docs/IPC1.md). None is a push.
     # (The old check, current above 2.2 A for 0.2 s, tripped in both bunched cases.)
     # 35 ms is the longest stall under the 40 ms drive timeout; a longer one is a drive hold
-    # (tests/test_drive_hold.py), which halts the jog.
+    # (tests/test_drive_hold.py), which halts the jog. A world that runs at a sixth of real
+    # time falls behind IPC-1's clock by 5 ms every 6: the servo follows the plan on the world's
+    # time line, and 40 ms behind is a hold ("world behind"); the key's repeat starts the jog
+    # again: each hold lands the wheels, so the jog ramps up from rest in the 0.6 s of each
+    # second the world keeps time (1 m/s^2: above 0.5 m/s). (Targets on IPC-1's clock ran ahead
+    # of the wheels by up to 1 rad: 17 e-stops in 20 randomised runs of this kind.)
     steps = {
         "on time": Rig.step,
         "20 ms late every 100 ms": _late_ticks(100, 20),
         "35 ms late every 200 ms": _late_ticks(200, 35),
         "states in 10 ms bunches": _bunched_states(10),
         "states in 15 ms bunches": _bunched_states(15),
+        "a world at 1/6 speed 0.4 s in 1 s": _starved_world(1000, 400, 6),
     }
     rig = _settled(robot)
     peak = _jog_back_and_forth(rig, 6.0, steps[how])
     estops = [e for e in rig.c.events if e["event"] == "estop"]
     assert not estops, estops
-    assert peak > 0.7  # it really jogged at (nearly) full speed
+    if how.startswith("a world at"):
+        holds = [e["why"] for e in rig.c.events if e["event"] == "drive_lost"]
+        assert holds and set(holds) == {"world behind"}, holds
+        assert peak > 0.5
+    else:
+        assert peak > 0.7  # it really jogged at (nearly) full speed

@@ -416,6 +416,90 @@ def test_a_landing_ramps_the_targets_to_rest_and_drives_every_tick(robot: Robot)
     np.testing.assert_array_equal(after.target_rad, moved)  # at rest
 
 
+class RecordingController:
+    """A controller that records what the loop gives it (target, measured, dt) and answers 0."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[float, float, float]] = []
+
+    def update(
+        self, target_rad: float, measured_rad: float, target_velocity_rad_s: float, dt_s: float
+    ) -> float:
+        self.calls.append((target_rad, measured_rad, dt_s))
+        return 0.1 * len(self.calls)  # a new duty each call: a held one is told apart
+
+    def reset(self, measured_rad: float) -> None:
+        return None
+
+
+def _recording_loop(robot: Robot) -> tuple[ServoLoop, list[RecordingController]]:
+    controllers = [RecordingController() for _ in range(3)]
+    loop = ServoLoop.from_robot(robot, controllers)
+    loop.tick(np.zeros(3), PeriodDisplacement.rest(0))  # at rest: targets = measured = 0
+    return loop, controllers
+
+
+def test_the_targets_follow_the_worlds_time_not_ipc1s_ticks(robot: Robot) -> None:
+    # One period of 10 equal parts p (the paper's subdivision). The world's counts move on by
+    # the ticks given (0: the same state again); after T of IPC-1's ticks and W of the world's
+    # the targets are W parts on (W <= T: the plan has them) and lag_ticks = T - W. The
+    # controllers run only on a new measurement, with dt = the world time since they last ran.
+    loop, controllers = _recording_loop(robot)
+    d = PeriodDisplacement(1, 0.004, -0.002, 0.01)
+    part = paper_wheel_increments(robot, 0.004, -0.002, 0.01) / 10
+    tick_s = loop.tick_s
+    world = [1, 0, 0, 0, 3, 1, 0, 2, 0, 2]  # T = 1..10, W = 1, 1, 1, 1, 4, 5, 5, 7, 7, 9
+    w, duty = 0, None
+    for t, s in enumerate(world, start=1):
+        calls_before = len(controllers[0].calls)
+        out = loop.tick(np.zeros(3), d, world_ticks=s)
+        w += s
+        np.testing.assert_allclose(out.target_rad, w * part, rtol=1e-12, atol=1e-15)
+        assert loop.lag_ticks == t - w
+        if s == 0:  # no new measurement: the duty of the last one, the controllers not run
+            assert len(controllers[0].calls) == calls_before and duty is not None
+            np.testing.assert_array_equal(out.duty, duty)
+        else:
+            assert controllers[0].calls[-1][2] == pytest.approx(s * tick_s, rel=1e-12)
+        duty = out.duty.copy()
+    assert loop.held_ticks == world.count(0)
+
+
+def test_a_world_ahead_waits_for_ipc1s_catch_up_ticks(robot: Robot) -> None:
+    # IPC-1 away 4 ticks while the world ran 5: its first late tick sees counts 5 ticks on and
+    # 4 more of its own ticks due. The plan has 1 part of the 5: the controllers wait (duty held)
+    # while the 4 catch-up ticks bring it to the world's time, then run once, on the targets of
+    # 5 parts, with dt = the 5 ticks of world time.
+    loop, controllers = _recording_loop(robot)
+    d = PeriodDisplacement(1, 0.004, 0.0, 0.0)
+    part = paper_wheel_increments(robot, 0.004, 0.0, 0.0) / 10
+    first = loop.tick(np.zeros(3), d, world_ticks=5, due_ticks=4)
+    assert loop.lag_ticks == -4 and len(controllers[0].calls) == 1  # (the rest tick's call)
+    for due in (3, 2, 1):
+        out = loop.tick(np.zeros(3), d, world_ticks=0, due_ticks=due)
+        np.testing.assert_array_equal(out.duty, first.duty)
+    assert len(controllers[0].calls) == 1
+    out = loop.tick(np.zeros(3), d, world_ticks=0, due_ticks=0)
+    assert loop.lag_ticks == 0 and len(controllers[0].calls) == 2
+    target, _, dt = controllers[0].calls[-1]
+    assert target == pytest.approx(5 * part[0], rel=1e-12)
+    assert dt == pytest.approx(5 * loop.tick_s, rel=1e-12)
+    # Ahead on a tick with nothing due (a clock running slow): nothing to wait for, the
+    # controllers run at once on the newest targets.
+    out = loop.tick(np.zeros(3), d, world_ticks=3, due_ticks=0)
+    assert loop.lag_ticks == 0 and len(controllers[0].calls) == 3
+
+
+def test_a_world_further_behind_than_the_ring_holds_is_counted(robot: Robot) -> None:
+    loop = ServoLoop.from_robot(robot)
+    # from_robot keeps the drive timeout (40 ticks, where IPC-1 holds) and a period more.
+    assert loop.max_lag_ticks == 50
+    loop.tick(np.zeros(3), PeriodDisplacement.rest(0))
+    for _ in range(53):
+        loop.tick(np.zeros(3), PeriodDisplacement.rest(0), world_ticks=0)
+    assert loop.lag_ticks == 50 and loop.lag_clamped == 3
+
+
 def test_bad_encoder_sample_is_dropped_with_zero_duty(robot: Robot) -> None:
     loop = ServoLoop.from_robot(robot)
     loop.tick(np.zeros(3), PeriodDisplacement.rest())
@@ -496,13 +580,16 @@ def _straight_run_with_a_stall(robot: Robot, *, tell_stale: bool) -> tuple[float
     commanded = Pose2D(0.0, 0.0, 0.0)
     tick, duty = 0, [0.0, 0.0, 0.0]
     cruise_speed, peak_after = 0.0, 0.0
+    steps = 1  # plant steps since the loop's last tick: the world ticks its counts moved on
     for p, s in enumerate(profile, start=1):
         d = PeriodDisplacement(p, s * v * period, 0.0, 0.0)
         commanded = se2_exp(commanded, d.dx_m, d.dy_m, d.dtheta_rad)
         for _ in range(10):
             stalled = stall_at <= tick < stall_at + stall_ticks
             counts = [round(pl.angle_wheel / loop.rad_per_count) for pl in plants]
-            out = loop.tick(counts, d, fresh=not (stalled and tell_stale))
+            # Not told: every tick taken for a new measurement one tick on.
+            out = loop.tick(counts, d, world_ticks=steps if tell_stale else 1)
+            steps = 0
             duty = [float(x) for x in out.duty]
             if tick == stall_at - 1:
                 cruise_speed = max(abs(pl.w_motor) for pl in plants) / plants[0].gear
@@ -510,11 +597,13 @@ def _straight_run_with_a_stall(robot: Robot, *, tell_stale: bool) -> tuple[float
                 for _ in range(stall_ticks):
                     for pl, u in zip(plants, duty, strict=True):
                         pl.step(u, loop.tick_s)
+                    steps += 1
                     speed = max(abs(pl.w_motor) for pl in plants) / plants[0].gear
                     peak_after = max(peak_after, speed)
             if not stalled:
                 for pl, u in zip(plants, duty, strict=True):
                     pl.step(u, loop.tick_s)
+                steps += 1
                 if tick >= stall_at:
                     speed = max(abs(pl.w_motor) for pl in plants) / plants[0].gear
                     peak_after = max(peak_after, speed)
@@ -528,9 +617,10 @@ def test_a_stalled_world_gets_the_last_duty_held_and_no_lurch_when_it_wakes(
 ) -> None:
     # At cruise the motors run at a steady duty; a world that misses 35 steps and then makes
     # them up with the duty IPC-1 sent last keeps that speed if the duty is the cruise one
-    # (a DC motor at its steady-state duty stays at its speed), and the targets, advanced all
-    # along, are where the wheels are: speed within 2 %, and the line ends where commanded
-    # (within 0.5 mm, the integral's slow settling after 3 s at rest; nothing is lost).
+    # (a DC motor at its steady-state duty stays at its speed), and the targets, held at the
+    # world's time while it stood still and moved on by the 35 ticks its counts then moved, are
+    # where the wheels are: speed within 2 %, and the line ends where commanded (within 0.5 mm,
+    # the integral's slow settling after 3 s at rest; nothing is lost).
     cruise, peak, miss = _straight_run_with_a_stall(robot, tell_stale=True)
     assert cruise > 0 and peak <= cruise * 1.02, (cruise, peak)
     assert miss < 5e-4, miss
