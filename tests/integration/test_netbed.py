@@ -177,8 +177,9 @@ def held_on_the_drive_bus(lines: list[dict[str, Any]], cut: float, back: float) 
     events = [r["event"] for r in lines if "event" in r]
     kinds = [e["event"] for e in events]
     assert "mission_done" in kinds and "estop" not in kinds, _events(lines)
-    lost = first(events, "drive_lost", cut - 1.0)
-    assert lost["why"] == "no state", lost
+    # (A loaded machine may hold for a moment on its own, "world behind" or "ipc1 late", before
+    # or after the cut: the cut's hold is the one without states.)
+    lost = first(events, "drive_lost", cut - 0.1, why="no state")
     assert cut - 0.1 <= lost["t"] <= cut + robot.amplifier.drive_timeout_s + 0.5, (lost, cut)
     first(events, "drive_back", lost["t"])
     pauses = [e for e in events if e["event"] in ("pause", "pause_cause") and e["t"] >= cut - 0.1]
