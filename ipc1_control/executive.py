@@ -113,15 +113,18 @@ def make_scheduler(
     *,
     on_error: Callable[[str, BaseException], None] | None = None,
     timer: Callable[[], float] = time.perf_counter,
+    phased: bool = False,
 ) -> Scheduler:
     """IPC-1's scheduler, the one build for the process (host.py), the virtual run and the
-    test rig: its tick and its catch-up are IPC-1's, not the caller's."""
+    test rig: its tick and its catch-up are IPC-1's, not the caller's. `phased`: its ticks at
+    `rates.ipc1_phase_s` of the machine's clock (the process, beside the world's)."""
     return Scheduler(
         clock,
         robot.rates.servo_period_s,
         max_catchup_ticks=catchup_ticks(robot),
         on_error=on_error,
         timer=timer,
+        phase_s=robot.rates.ipc1_phase_s if phased else None,
     )
 
 

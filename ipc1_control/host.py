@@ -156,6 +156,7 @@ def run_ipc1(
         robot,
         clock,
         on_error=lambda name, exc: say(f"task {name} failed: {type(exc).__name__}: {exc}"),
+        phased=True,
     )
 
     def stop(_sig: int, _frame: FrameType | None) -> None:

@@ -185,7 +185,9 @@ def run_ipc2(
                 "with the same network settings?"
             )
         clock = WallClock(spin_s=0.0)
-        sched = Scheduler(clock, robot.rates.servo_period_s, sparse=True)
+        sched = Scheduler(
+            clock, robot.rates.servo_period_s, sparse=True, phase_s=robot.rates.ipc2_phase_s
+        )
         sched_box.append(sched)
         if stopping[0]:
             sched.stop()

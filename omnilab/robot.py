@@ -283,6 +283,14 @@ class Rates:
     # ipc1/live/*: odometry, plan, wheels and scans for live viewers (Foxglove, ROS 2), 50 Hz,
     # sent only while one is subscribed
     live_period_s: float = spec(0.020, min=0.001, max=10.0, unit="s")
+    # Where in each tick each host wakes, on the machine's monotonic clock (its time modulo the
+    # tick), when the hosts share one machine: in turn, not together. The world steps first and
+    # its state is there when IPC-1 wakes (a fresh measurement every tick, not every other one);
+    # IPC-2, whose tick thread has the lowest real-time priority, wakes when neither is busy
+    # (at random phases its wake waited for both: p99 500-750 us). Not used by virtual runs.
+    world_phase_s: float = spec(0.0, min=0.0, max=0.1, unit="s")
+    ipc1_phase_s: float = spec(0.0003, min=0.0, max=0.1, unit="s")
+    ipc2_phase_s: float = spec(0.00065, min=0.0, max=0.1, unit="s")
 
     def ticks(self, period_s: float) -> int:
         """A period as a whole number of servo ticks."""
@@ -296,6 +304,13 @@ class Rates:
                 raise FieldProblem(
                     name, f"must be a whole multiple of servo_period_s ({self.servo_period_s})"
                 )
+        for name, tick_s in (
+            ("world_phase_s", self.physics_period_s),
+            ("ipc1_phase_s", self.servo_period_s),
+            ("ipc2_phase_s", self.servo_period_s),
+        ):
+            if not getattr(self, name) < tick_s:
+                raise FieldProblem(name, f"must be less than the host's tick ({tick_s} s)")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -465,11 +465,17 @@ class Scheduler:
         on_error: Callable[[str, BaseException], None] | None = None,
         timer: Callable[[], float] = time.perf_counter,
         sparse: bool = False,
+        phase_s: float | None = None,
     ):
         if tick_s <= 0:
             raise ValueError("tick_s must be positive")
+        if phase_s is not None and not 0.0 <= phase_s < tick_s:
+            raise ValueError("phase_s must be in [0, tick_s)")
         self.clock = clock
         self.tick_s = tick_s
+        # Where in each tick the deadlines fall on the clock (its time modulo tick_s), so that
+        # hosts sharing a machine's clock wake in turn, not together; None: where it started.
+        self.phase_s = phase_s
         self.max_catchup_ticks = max_catchup_ticks
         self.on_error = on_error
         self._timer = timer
@@ -551,8 +557,15 @@ class Scheduler:
     # -- running ------------------------------------------------------------------------------
     def deadline(self, index: int) -> float:
         if self._start is None:
-            self._start = self.clock.now()
+            self._start = self._on_phase(self.clock.now())
         return self._start + index * self.tick_s
+
+    def _on_phase(self, start: float) -> float:
+        """The time line's start moved on to the next instant of the clock at `phase_s`."""
+        phase = self.phase_s
+        if phase is None:
+            return start
+        return phase + math.ceil((start - phase) / self.tick_s - 1e-9) * self.tick_s
 
     def run_due(self) -> None:
         """Run every task due at the current tick, in priority order, and advance the tick."""
@@ -668,7 +681,7 @@ class Scheduler:
                 # deadlines have passed by now; the next tick runs now, on the new time line,
                 # in the place of the last of them: behind - 1 are never run, so that ticks run
                 # plus ticks skipped is the deadlines a window held.
-                self._start = done - self._tick * self.tick_s
+                self._start = self._on_phase(done - self._tick * self.tick_s)
                 self.stats.resyncs += 1
                 self.stats.skipped_ticks += behind - 1
                 self.stats.overruns += behind - 1

@@ -341,17 +341,23 @@ PRIO_PHYSICS = 0  # the plant steps first in each tick: everything else sees it 
 
 
 def make_world_scheduler(
-    robot: Robot, clock: Clock, *, timer: Callable[[], float] = time.perf_counter
+    robot: Robot,
+    clock: Clock,
+    *,
+    timer: Callable[[], float] = time.perf_counter,
+    phased: bool = False,
 ) -> Scheduler:
     """The world's scheduler, for the process and the virtual run. The world is the hardware:
     it must not lose time after a stall of its process, or the robot falls behind its
     controller's plan and the servo pushes it hard (false overloads); it steps the missed ticks
-    back to back (about 80 us each) for up to half a second."""
+    back to back (about 80 us each) for up to half a second. `phased`: its steps at
+    `rates.world_phase_s` of the machine's clock (the process, beside IPC-1's)."""
     return Scheduler(
         clock,
         robot.rates.physics_period_s,
         max_catchup_ticks=round(0.5 / robot.rates.physics_period_s),
         timer=timer,
+        phase_s=robot.rates.world_phase_s if phased else None,
     )
 
 
@@ -388,7 +394,7 @@ def run_world(
 
     keys = Keys.of(robot.network)
     say(try_realtime(REALTIME_PRIORITY))
-    sched = make_world_scheduler(robot, clock or WallClock())
+    sched = make_world_scheduler(robot, clock or WallClock(), phased=clock is None)
 
     def stop(_sig: int, _frame: FrameType | None) -> None:
         sched.stop()

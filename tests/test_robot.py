@@ -111,6 +111,11 @@ def test_body_inertia_defaults_to_a_uniform_disk(robot):
             "must be a whole multiple of servo_period_s",
         ),
         (
+            "ipc1_phase_s = 0.0003 => ipc1_phase_s = 0.001",
+            "rates.ipc1_phase_s",
+            "must be less than the host's tick (0.001 s)",
+        ),
+        (
             'world = "tcp/127.0.0.1:7450" => world = "localhost"',
             "network.world",
             "expected a Zenoh endpoint",

@@ -540,3 +540,26 @@ def test_a_summary_off_the_tick_reports_the_counts_one_tick_left():
     assert s["ticks"] == 4 and sched.stats.overruns == 2
     now = sched.summary()
     assert now["overruns"] == 2 and sum(now["overrun_blame"].values()) == 2
+
+
+def test_a_phased_time_line_keeps_its_place_in_the_tick_through_a_resync():
+    # Hosts on one machine wake in turn: a phase of 0.3 ms puts every deadline at 0.3 ms past
+    # a whole millisecond of the clock. Started at 12.3456 s, the first is the next such
+    # instant, 12.3463 s (12345.3 ms from the phase: ceil 12346 ticks); a 0.5 s stall in tick 2
+    # (beyond the 20 ticks it may catch up) restarts the time line at the first such instant
+    # after the stall ends, 12.8478 s + 0.3 ms past a millisecond: 12.8483 s.
+    clock = VirtualClock(12.3456)
+    sched = Scheduler(clock, 0.001, max_catchup_ticks=20, phase_s=0.0003)
+    assert sched.deadline(0) == pytest.approx(12.3463, abs=1e-9)
+    sched.add_periodic(
+        "stall", 0.001, lambda t: clock.advance(0.5) if t.index == 2 else None, priority=1
+    )
+    sched.run(max_ticks=6)
+    assert sched.stats.resyncs == 1
+    for index in range(sched.tick, sched.tick + 3):
+        phase = math.remainder(sched.deadline(index) - 0.0003, 0.001)
+        assert abs(phase) < 1e-9
+    # (tick 2 began at 12.3483 and ended 0.5 s later; tick 3 takes the first phased instant)
+    assert sched.deadline(3) == pytest.approx(12.8483, abs=1e-9)
+    with pytest.raises(ValueError, match="phase_s"):
+        Scheduler(clock, 0.001, phase_s=0.001)
