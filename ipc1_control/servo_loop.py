@@ -328,9 +328,9 @@ class ServoLoop:
         measurement with the plan's targets of the measurement's own time. A world behind
         IPC-1's clock (stalled, or running slow) gets the targets of `lag_ticks` ago, so the
         wheels are never driven after a plan that ran on while they could not move; a world
-        ahead (IPC-1 late) waits, the last duty held, until the ticks IPC-1 runs back to back
-        bring the plan to its time. Without a new measurement the last duty is held; the next
-        runs the controllers over the world time since the last (their dt). Why: a PID fed a
+        ahead (IPC-1 late) gets the newest targets, and the ticks IPC-1 runs back to back then
+        bring them to its time. Without a new measurement the last duty is held; the next runs
+        the controllers over the world time since the last (their dt). Why: a PID fed a
         position that stands still while its targets move on winds up, and the world that
         wakes (or catches up its steps) with that duty lurches (docs/IPC1.md).
         """
@@ -424,9 +424,9 @@ class ServoLoop:
             lag = self.max_lag_ticks
             self.lag_clamped += 1
         self._lag = lag
-        if lag <= 0:  # (the world ahead: the newest targets, the controllers wait for the rest)
+        if lag <= 0:  # (the world ahead: the newest targets the plan has)
             self._targets, self._target_velocity = plan, speed
-            return lag == 0 and self._pending_s > 0.0
+            return self._pending_s > 0.0
         i = (count - lag) % length
         self._targets, self._target_velocity = self._plan_ring[i], self._speed_ring[i]
         return self._pending_s > 0.0

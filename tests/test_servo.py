@@ -465,29 +465,32 @@ def test_the_targets_follow_the_worlds_time_not_ipc1s_ticks(robot: Robot) -> Non
     assert loop.held_ticks == world.count(0)
 
 
-def test_a_world_ahead_waits_for_ipc1s_catch_up_ticks(robot: Robot) -> None:
+def test_a_world_ahead_closes_the_loop_at_once_and_ipc1s_catch_up_meets_it(robot: Robot) -> None:
     # IPC-1 away 4 ticks while the world ran 5: its first late tick sees counts 5 ticks on and
-    # 4 more of its own ticks due. The plan has 1 part of the 5: the controllers wait (duty held)
-    # while the 4 catch-up ticks bring it to the world's time, then run once, on the targets of
-    # 5 parts, with dt = the 5 ticks of world time.
+    # 4 more of its own ticks due. The plan has 1 part of the 5: the controllers run at once on
+    # it (waiting for the catch-up starved the loop of a machine whose IPC-1 stayed behind: a
+    # held duty drove a robot to 0.85 m/s), with dt = the 5 ticks of world time; the 4 catch-up
+    # ticks, no new measurement among them, hold that duty and bring the targets to the world's
+    # time (5 parts, lag 0), where the next measurement finds them.
     loop, controllers = _recording_loop(robot)
     d = PeriodDisplacement(1, 0.004, 0.0, 0.0)
     part = paper_wheel_increments(robot, 0.004, 0.0, 0.0) / 10
     first = loop.tick(np.zeros(3), d, world_ticks=5, due_ticks=4)
-    assert loop.lag_ticks == -4 and len(controllers[0].calls) == 1  # (the rest tick's call)
-    for due in (3, 2, 1):
+    assert loop.lag_ticks == -4 and len(controllers[0].calls) == 2  # (and the rest tick's)
+    target, _, dt = controllers[0].calls[-1]
+    assert target == pytest.approx(part[0], rel=1e-12)
+    assert dt == pytest.approx(5 * loop.tick_s, rel=1e-12)
+    for k, due in enumerate((3, 2, 1, 0), start=2):
         out = loop.tick(np.zeros(3), d, world_ticks=0, due_ticks=due)
         np.testing.assert_array_equal(out.duty, first.duty)
-    assert len(controllers[0].calls) == 1
-    out = loop.tick(np.zeros(3), d, world_ticks=0, due_ticks=0)
+        np.testing.assert_allclose(out.target_rad, k * part, rtol=1e-12, atol=1e-15)
     assert loop.lag_ticks == 0 and len(controllers[0].calls) == 2
-    target, _, dt = controllers[0].calls[-1]
-    assert target == pytest.approx(5 * part[0], rel=1e-12)
-    assert dt == pytest.approx(5 * loop.tick_s, rel=1e-12)
-    # Ahead on a tick with nothing due (a clock running slow): nothing to wait for, the
-    # controllers run at once on the newest targets.
+    out = loop.tick(np.zeros(3), d, world_ticks=1)
+    assert controllers[0].calls[-1][0] == pytest.approx(6 * part[0], rel=1e-12)
+    # Ahead on a tick with nothing due (a clock running slow): no catch-up will come, the
+    # credit is forgiven.
     out = loop.tick(np.zeros(3), d, world_ticks=3, due_ticks=0)
-    assert loop.lag_ticks == 0 and len(controllers[0].calls) == 3
+    assert loop.lag_ticks == 0
 
 
 def test_a_world_further_behind_than_the_ring_holds_is_counted(robot: Robot) -> None:
