@@ -269,17 +269,24 @@ class Deframer:
     machine starts afresh after that 0x00 (a resync). Chunk boundaries mean nothing: `feed` may
     be called with any split of the stream. Scanning uses `bytes.find`, so millions of bytes a
     second pass through it.
+
+    A receiver that starts listening mid-frame (its process came up while the peer was already
+    sending) cannot tell where that frame began: until the first 0x00 it has seen, a candidate
+    that does not decode is the tail of a frame sent before it listened, dropped without an error
+    (its bytes counted in `start_skipped_bytes`); one that decodes is a frame like any other.
     """
 
     def __init__(self) -> None:
         self._buf = bytearray()
         self._hunting = False
+        self._synced = False  # a 0x00 seen: candidates now start at a frame boundary
         self.bytes_in = 0
         self.frames = 0
         self.crc_errors = 0
         self.framing_errors = 0
         self.payload_errors = 0
         self.resyncs = 0  # times bytes were thrown away and the machine restarted at a 0x00
+        self.start_skipped_bytes = 0  # a partial frame before the first 0x00 ever seen
 
     def feed(self, data: bytes) -> list[Frame]:
         """Consume `data`; return the valid frames completed in it, in order."""
@@ -297,7 +304,7 @@ class Deframer:
                         self._hunting = True
                 break
             if self._hunting:
-                self._hunting = False
+                self._hunting = False  # longer than any frame: garbage, even at the start
                 self.framing_errors += 1
                 self.resyncs += 1
             else:
@@ -309,6 +316,7 @@ class Deframer:
                     candidate = data[pos:end]
                 if candidate:  # an empty candidate is an idle 0x00, not an error
                     self._take(candidate, out)
+            self._synced = True
             pos = end + 1
         return out
 
@@ -316,6 +324,9 @@ class Deframer:
         try:
             frame = decode_frame(candidate)
         except FrameError as err:
+            if not self._synced:
+                self.start_skipped_bytes += len(candidate)
+                return
             self.resyncs += 1
             if err.kind == "crc":
                 self.crc_errors += 1

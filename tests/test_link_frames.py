@@ -187,6 +187,26 @@ def test_resynchronises_within_one_frame_after_garbage(garbage: bytes, ends_in_z
         assert got[-4:] == msgs
 
 
+@given(st.integers(0, 200))
+@settings(max_examples=100, deadline=None)
+def test_a_receiver_that_starts_mid_frame_counts_no_error(k: int) -> None:
+    # The peer was already sending when this receiver started listening: its first bytes are the
+    # tail of a frame whose start it never saw. That is not damage on the line, so no error is
+    # counted, and every frame after the first 0x00 arrives.
+    msgs = [SonarScan(i, i, (500 + i,) * 8, 0xFF, 0xFF) for i in range(3)]
+    first = encode_frame(msgs[0], 0)
+    k = k % (len(first) - 2) + 1  # a cut that leaves at least one byte before its 0x00
+    stream = first[k:] + b"".join(encode_frame(m, i) for i, m in enumerate(msgs[1:], 1))
+    d = Deframer()
+    got = [f.message for f in d.feed(stream)]
+    assert got == msgs[1:]
+    assert d.crc_errors == d.framing_errors == d.payload_errors == d.resyncs == 0
+    assert d.start_skipped_bytes == len(first) - k - 1  # the tail, without its 0x00
+    # Once it has seen a delimiter, the same broken tail is damage like any other.
+    d.feed(first[k:])
+    assert d.crc_errors + d.framing_errors + d.payload_errors == 1 and d.resyncs == 1
+
+
 def test_oversized_garbage_is_dropped_and_counted() -> None:
     d = Deframer()
     d.feed(b"\x01" * (3 * MAX_ENCODED))
