@@ -10,6 +10,7 @@ typo silently replaced by a default is the worst kind of configuration bug.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 import types
@@ -103,6 +104,13 @@ def _type_name(tp: Any) -> str:
     return str(tp)
 
 
+@functools.cache
+def _shape(cls: Any) -> tuple[dict[str, Any], dict[str, dataclasses.Field[Any]]]:
+    """A dataclass's resolved type hints and init fields: resolving the hints evaluates every
+    annotation string, the most of a load's time for a record read five times a second."""
+    return typing.get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls) if f.init}
+
+
 def _load_dataclass(
     cls: Any, data: Any, *, source: str | Path | None, key: str, ignore: bool = False
 ) -> Any:
@@ -110,8 +118,7 @@ def _load_dataclass(
         raise ConfigError(
             f"expected a table, got {_describe(data)}", source=source, key=key or None
         )
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    hints, fields = _shape(cls)
     unknown = sorted(set(data) - set(fields))
     if unknown and not ignore:
         expected = f"expected one of: {', '.join(sorted(fields))}" if fields else "expected none"

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from omnilab.robot import Robot
 from tui import mapview, panels
@@ -50,6 +54,50 @@ def test_a_cell_takes_the_colour_of_its_highest_layer() -> None:
     cv.dot(0, 0, "robot")
     cv.dot(1, 1, "wall")  # drawn later but lower priority
     assert cv.chars()[0][0][1] == mapview.STYLES["robot"][1]
+
+
+coord = st.floats(-20.0, 60.0, allow_nan=False)
+
+
+@given(
+    st.lists(st.tuples(coord, coord, coord, coord, st.sampled_from([0, 1, 2])), max_size=6),
+    st.lists(st.tuples(coord, coord), max_size=8),
+    st.sampled_from(sorted(mapview.STYLES)),
+)
+@settings(max_examples=200, deadline=None)
+def test_lines_light_the_pixels_a_dot_by_dot_drawing_would(
+    lines: list[tuple[float, float, float, float, int]],
+    trail: list[tuple[float, float]],
+    layer: str,
+) -> None:
+    # The canvas rasterises in bulk; the definition it must match: a line from (x0, y0) to
+    # (x1, y1) is steps + 1 samples (steps = the longer side in whole pixels, plus one) at
+    # round(x0 + (x1 - x0) * i / steps), round half to even like Python's round, `dash` on and
+    # `dash` off; a dot outside the 40 x 32 pixel canvas is not drawn; dots are OR-ed.
+    cv = BrailleCanvas(20, 8)
+    expected = [[0] * 20 for _ in range(8)]
+
+    def dot_by_dot(x0: float, y0: float, x1: float, y1: float, dash: int) -> None:
+        steps = int(max(abs(x1 - x0), abs(y1 - y0))) + 1
+        for i in range(steps + 1):
+            if dash and (i // dash) % 2:
+                continue
+            px, py = round(x0 + (x1 - x0) * (i / steps)), round(y0 + (y1 - y0) * (i / steps))
+            if 0 <= px < 40 and 0 <= py < 32:
+                expected[py // 4][px // 2] |= mapview._DOT[py % 4][px % 2]
+
+    for x0, y0, x1, y1, dash in lines:
+        cv.line(x0, y0, x1, y1, layer, dash)
+        dot_by_dot(x0, y0, x1, y1, dash)
+    xs, ys = [p[0] for p in trail], [p[1] for p in trail]
+    cv.polyline(np.array(xs), np.array(ys), layer)  # the same as a line per neighbours
+    for (x0, y0), (x1, y1) in itertools.pairwise(trail):
+        dot_by_dot(x0, y0, x1, y1, 0)
+    assert cv.mask.tolist() == expected
+    style = mapview.STYLES[layer][1]
+    assert [[st_ for _, st_ in row] for row in cv.chars()] == [
+        [style if m else "" for m in row] for row in expected
+    ]
 
 
 # -- world to pixels --------------------------------------------------------------------------

@@ -105,19 +105,7 @@ class MapWidget(Widget):
         pose = scene.true_pose or scene.odo_pose
         if self.follow and pose is not None:
             view.center_x_m, view.center_y_m = pose[0], pose[1]
-        out: list[tuple[tuple[str, str], ...]] = []
-        for row in mapview.render(scene, view, cols, rows).chars():
-            # one run per stretch of equal style, not per cell: ~10x fewer segments to paint
-            runs: list[tuple[str, str]] = []
-            run, run_style = "", ""
-            for ch, style in row:
-                if style != run_style and run:
-                    runs.append((run, run_style))
-                    run = ""
-                run += ch
-                run_style = style
-            runs.append((run, run_style))
-            out.append(tuple(runs))
+        out = mapview.render(scene, view, cols, rows).runs()
         name = (c.state.world or {}).get("name", "no world yet")
         legend = (
             f"{name}  {view.m_per_px * 2 * 10:.2f} m per 10 cells"
@@ -472,6 +460,8 @@ class OmnilabConsole(App[int]):
         quiet: bool,
     ) -> None:
         name = str(request.get("cmd", "?"))
+        if reply.get("ok") and quiet and on_ok is None:
+            return  # nothing to show (a held jog key's 10 replies a second): no repaint
         if reply.get("ok"):
             if not quiet:
                 self.state.last_reply = f"{name}: ok"
