@@ -158,21 +158,22 @@ class ServoLoop:
         self.n = n
         # Per-wheel state as tuples of plain floats: at n = 3 Python float arithmetic is several
         # times cheaper than numpy's per-call overhead, and the loop runs every millisecond.
-        self._targets: tuple[float, ...] = (0.0,) * n  # at the world's time: what the PID sees
-        self._plan: tuple[float, ...] = (0.0,) * n  # the plan's targets at IPC-1's newest tick
+        self._zeros: tuple[float, ...] = (0.0,) * n
+        self._targets: tuple[float, ...] = self._zeros  # at the world's time: what the PID sees
+        self._plan: tuple[float, ...] = self._zeros  # the plan's targets at IPC-1's newest tick
         # The plan's targets and target speeds of IPC-1's last max_lag_ticks + 1 ticks (a ring
         # indexed by tick count), so that a world behind IPC-1's clock gets the targets of its
         # own time; `_lag`: IPC-1 ticks the world's time is behind (negative: ahead).
         self.max_lag_ticks = max_lag_ticks
         self._ring_len = max_lag_ticks + 1
         self._plan_ring: list[tuple[float, ...]] = [self._plan] * self._ring_len
-        self._speed_ring: list[tuple[float, ...]] = [self._plan] * self._ring_len
+        self._speed_ring: list[tuple[float, ...]] = [self._zeros] * self._ring_len
         self._count = 0  # IPC-1 ticks the plan has advanced (the ring's newest index)
         self._lag = 0
         self.lag_clamped = 0  # ticks the world was further behind than the ring holds
         self._previous: tuple[float, ...] | None = None  # wheel angles at the previous tick
-        self._step: tuple[float, ...] = (0.0,) * n  # target increment per tick of the period
-        self._zeros: tuple[float, ...] = (0.0,) * n
+        self._step: tuple[float, ...] = self._zeros  # target increment per tick of the period
+        self._step_speed: tuple[float, ...] = self._zeros  # the same per second [rad/s]
         self._ticks_left = 0
         self._period: int | None = None
         self.enabled = True
@@ -285,11 +286,13 @@ class ServoLoop:
         values = (d.dx_m, d.dy_m, d.dtheta_rad)
         if not all(math.isfinite(v) for v in values):
             self.bad_inputs += 1
-            self._step = self._zeros
+            self._step = self._step_speed = self._zeros
             self._ticks_left = 0
             return
         wheel_increments = self.kinematics.inverse_displacement(*values)
-        self._step = tuple((wheel_increments / self.subdivisions).tolist())
+        self._step = step = tuple((wheel_increments / self.subdivisions).tolist())
+        tick_s = self.tick_s
+        self._step_speed = tuple([v / tick_s for v in step])
         self._ticks_left = self.subdivisions
 
     def _measure(self, encoder_counts: Sequence[int] | np.ndarray) -> tuple[float, ...] | None:
@@ -408,8 +411,7 @@ class ServoLoop:
         if self._ticks_left > 0:
             self._plan = plan = tuple([plan[i] + step[i] for i in range(self.n)])
             self._ticks_left -= 1
-            tick_s = self.tick_s
-            speed = tuple([v / tick_s for v in step])
+            speed = self._step_speed
         else:
             speed = self._zeros
         count = self._count + 1
