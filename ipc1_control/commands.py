@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from ipc1_control.bases import Mode, SystemBase
+from ipc1_control.flight import NO_FLIGHT, FlightRecord
 from ipc1_control.jog import JogCommand, JogController, check_jog_speed
 from link.commands import (
     JogRequest,
@@ -60,6 +61,7 @@ class CommandPorts(Protocol):
     mission: MissionRunner
     teach_points: list[Pose2D]
     last_report: dict[str, Any]
+    last_flight: FlightRecord | None
 
     @property
     def recorder(self) -> RecorderPort | None: ...
@@ -405,6 +407,12 @@ def _status(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
     return {"status": c.last_report}
 
 
+def _blackbox(c: CommandPorts, cmd: Command, t_s: float) -> dict[str, Any]:
+    if c.last_flight is None:
+        raise CommandError(f"'blackbox': {NO_FLIGHT}")
+    return {"record": c.last_flight.to_dict()}
+
+
 _APPLY = {
     "jog": _jog,
     "velocity": _velocity,
@@ -420,4 +428,5 @@ _APPLY = {
     "reset": _reset,
     "record": _record,
     "status": _status,
+    "blackbox": _blackbox,
 }

@@ -29,6 +29,7 @@ from ipc1_control.bases import (
     SystemBase,
 )
 from ipc1_control.commands import Command, CommandQueue, apply_command
+from ipc1_control.flight import FLIGHT_S, FlightRecord, FlightRecorder
 from ipc1_control.jog import JogController
 from ipc1_control.mission import JogStep, MissionRunner
 from ipc1_control.overload import OverloadMonitor
@@ -89,7 +90,7 @@ class Recorder(Protocol):
     @property
     def active(self) -> bool: ...
 
-    def write(self, channel: str, t_s: float, record: dict[str, Any]) -> None: ...
+    def write(self, channel: str, t_s: float, record: dict[str, Any] | FlightRecord) -> None: ...
 
 
 def catchup_ticks(robot: Robot) -> int:
@@ -205,6 +206,9 @@ class Controller:
         self._commanded = Twist.zero()
         self._velocity_every = self.subdivisions  # measured body twist: once per period
         self.trip_message = ""
+        # The servo's last FLIGHT_S, every tick; an e-stop keeps a copy (`omnilab blackbox`).
+        self.flight = FlightRecorder(self.wheel_names, round(FLIGHT_S / self.servo_dt_s))
+        self.last_flight: FlightRecord | None = None
 
         # Mission step: runner, jog, commands.
         self.jog = JogController(robot.limits)
@@ -360,6 +364,14 @@ class Controller:
             due_ticks=due_ticks,
         )
         self.drive.send_duties(out.duties, tick.t)
+        self.flight.note(
+            tick.t,
+            self._state_world_t,
+            self.servo.lag_ticks,
+            self.servo.controller_dt_s,
+            out,
+            self._current,
+        )
         if fresh and not self.drive_lost and self.servo.lag_ticks >= self.drive_timeout_ticks:
             # The world runs, but drive_timeout_s behind IPC-1's clock (starved, slower than
             # real time): the plan is that far ahead of the wheels. Hold, as for a quiet bus.
@@ -472,6 +484,9 @@ class Controller:
         `evidence`: what an overload trip was decided on (`LoadEvidence`), in the event."""
         if self.system.mode is Mode.ESTOP:
             return
+        self.last_flight = flight = self.flight.freeze(t_s, reason or "operator", message)
+        if self.recorder is not None and self.recorder.active:
+            self.recorder.write("blackbox", t_s, flight)  # its columns built by the writer
         self._sys.set_mode(Mode.ESTOP, message)
         self.trip_message = message
         self.servo.disable()

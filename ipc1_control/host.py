@@ -28,6 +28,7 @@ import zenoh
 
 from ipc1_control.commands import CommandError, parse_command, refusal
 from ipc1_control.executive import Recorder, build_ipc1, make_scheduler
+from ipc1_control.flight import flight_reply
 from ipc1_control.live import LiveSink
 from ipc1_control.taps import Ipc1Taps
 from link.bus import BusError, DriveCommand, DriveState, decode_drive_state, encode_drive_command
@@ -215,6 +216,12 @@ def run_ipc1(
                 return
             if command.name == "status":  # read-only: answered at once from the last report
                 reply({"ok": True, "cmd": "status", "status": controller.last_report})
+                return
+            if command.name == "blackbox":  # read-only, and large: built here, not in the tick
+                try:
+                    query.reply(keys.ipc1_cmd, flight_reply(controller.last_flight))
+                finally:
+                    query.drop()
                 return
             controller.submit(command, reply)
 

@@ -26,6 +26,7 @@ import zenoh
 
 from link.commands import (
     AbortRequest,
+    BlackboxRequest,
     EstopRequest,
     JogRequest,
     PauseRequest,
@@ -198,6 +199,10 @@ class Ipc1Client:
 
     def record_stop(self) -> dict[str, Any]:
         return self.send(RecordRequest("stop"))
+
+    def blackbox(self) -> dict[str, Any]:
+        """The flight record of the last e-stop (`record`: header and columns), or a refusal."""
+        return self.send(BlackboxRequest())
 
     def report(self) -> Ipc1Report | None:
         """The latest report as a typed record (None if IPC-1 has not answered at all, or if

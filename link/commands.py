@@ -133,6 +133,13 @@ class StatusRequest(Request):
     cmd: ClassVar[str] = "status"
 
 
+@dataclass(frozen=True)
+class BlackboxRequest(Request):
+    """The flight record of the last e-stop: the servo's ticks before it (`omnilab blackbox`)."""
+
+    cmd: ClassVar[str] = "blackbox"
+
+
 REQUESTS: dict[str, type[Request]] = {
     cls.cmd: cls
     for cls in (
@@ -150,6 +157,7 @@ REQUESTS: dict[str, type[Request]] = {
         ResetRequest,
         RecordRequest,
         StatusRequest,
+        BlackboxRequest,
     )
 }
 COMMANDS = tuple(REQUESTS)

@@ -29,7 +29,7 @@ from collections import deque
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 from omnilab.errors import UsageError
 
@@ -157,6 +157,19 @@ WHEELS = _obj(
     },
     ("t", "target_rad", "position_rad"),
 )
+BLACKBOX = _obj(
+    "omnilab.Blackbox",
+    "IPC-1's flight recorder at an e-stop: the servo's last ticks, one column per figure",
+    {
+        "t": _NUM,
+        "reason": {"type": "string"},
+        "message": {"type": "string"},
+        "wheels": {"type": "array", "items": {"type": "string"}},
+        "ticks": {"type": "integer"},
+        "columns": {"type": "object"},
+    },
+    ("t", "reason", "wheels", "columns"),
+)
 GENERIC = _obj("omnilab.Record", "A record without a dedicated schema", {"t": _NUM}, ("t",))
 
 # Foxglove well-known schemas (JSON encoding), as published in foxglove-sdk/schemas/jsonschema.
@@ -207,6 +220,13 @@ SCENE_UPDATE = _obj(
 )
 
 
+class LazyRecord(Protocol):
+    """A record whose message the writer thread builds (`to_dict`), not the tick that hands it
+    in: IPC-1's flight record is thousands of values, made only when an e-stop is recorded."""
+
+    def to_dict(self) -> dict[str, Any]: ...
+
+
 @dataclass(frozen=True)
 class ChannelSpec:
     """One channel of a recording: topic, schema, and who writes it at what rate."""
@@ -232,6 +252,7 @@ CHANNELS: dict[str, ChannelSpec] = {
     "events": ChannelSpec("/events", EVENT, "as they happen", "IPC-1 events"),
     "wheels": ChannelSpec("/wheels", WHEELS, "10 ms", "IPC-1 taps"),
     "world": ChannelSpec("/world", WORLD, "at start", "world (recorded by omnilab run)"),
+    "blackbox": ChannelSpec("/blackbox", BLACKBOX, "at each e-stop", "IPC-1 flight recorder"),
 }
 # Mirror channels for Foxglove Studio, derived by the writer thread.
 FOXGLOVE_CHANNELS: dict[str, ChannelSpec] = {
@@ -407,12 +428,14 @@ def _scene(t_s: float, world: Mapping[str, Any]) -> dict[str, Any]:
 def messages_for(
     channel: str,
     t_s: float,
-    record: Mapping[str, Any],
+    record: Mapping[str, Any] | LazyRecord,
     *,
     foxglove: bool = True,
     pose_mirrors: bool = False,
 ) -> list[tuple[str, dict[str, Any]]]:
     """The (topic, message) pairs one handed-in record becomes (pure; the writer thread's job)."""
+    if not isinstance(record, Mapping):  # a LazyRecord: its message is built here, off the tick
+        record = record.to_dict()
     name = channel_name(channel)
     topic = CHANNELS[name].topic if name in CHANNELS else "/" + name
     out: list[tuple[str, dict[str, Any]]] = []
@@ -593,7 +616,7 @@ class Recorder:
         self.foxglove = foxglove
         self.pose_mirrors = pose_mirrors
         self.metadata = dict(metadata or {})
-        self._queue: deque[tuple[str, float, Mapping[str, Any]]] = deque()
+        self._queue: deque[tuple[str, float, Mapping[str, Any] | LazyRecord]] = deque()
         self._active = False
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -630,7 +653,7 @@ class Recorder:
         _LIVE.add(self)
         self._thread.start()
 
-    def write(self, channel: str, t_s: float, record: Mapping[str, Any]) -> None:
+    def write(self, channel: str, t_s: float, record: Mapping[str, Any] | LazyRecord) -> None:
         """Queue one record for `channel` ('report', 'odometry', ...); never blocks or raises."""
         if not self._active:
             return

@@ -460,18 +460,67 @@ def plot_sonar(data: Mapping[str, Sequence[Mapping[str, Any]]], out: Path) -> Pa
     return out
 
 
+def plot_flight(record: Mapping[str, Any], out: Path) -> Path:
+    """IPC-1's flight record of an e-stop (ipc1_control/flight.py): per wheel the duty, the
+    motor current and the following error, and the world's lag, over the time to the e-stop."""
+    import matplotlib.pyplot as plt
+
+    cols = record.get("columns") or {}
+    wheels = [str(w) for w in record.get("wheels", [])]
+    t = np.asarray(cols.get("t_s", []), dtype=float) - float(record.get("t", 0.0))
+    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    ax_d, ax_i, ax_e, ax_l = axes
+    colors = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
+    for k, w in enumerate(wheels):
+        c = colors[k % len(colors)]
+        ax_d.plot(t, cols.get(f"duty_{w}", []), color=c, lw=1.0, label=w)
+        ax_i.plot(t, cols.get(f"current_a_{w}", []), color=c, lw=1.0, label=w)
+        target = np.asarray(cols.get(f"target_rad_{w}", []), dtype=float)
+        position = np.asarray(cols.get(f"position_rad_{w}", []), dtype=float)
+        if len(target) == len(position) == len(t):
+            ax_e.plot(t, 1000 * (target - position), color=c, lw=1.0, label=w)
+    ax_l.plot(t, cols.get("lag_ticks", []), color="tab:gray", lw=1.0, label="world lag")
+    held = np.asarray(cols.get("controller_dt_s", []), dtype=float) == 0.0
+    if len(held) == len(t) and held.any():
+        ax_l.plot(t[held], np.zeros(int(held.sum())), "|", color="tab:red", ms=6, label="held")
+    for ax, label in zip(
+        axes, ("duty", "motor current [A]", "following error [mrad]", "ticks"), strict=True
+    ):
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+        ax.axvline(0.0, color="red", lw=1.0, ls="--")
+        ax.legend(loc="upper left", fontsize=7, ncol=max(1, len(wheels)))
+    ax_l.set_xlabel("time to the e-stop [s]")
+    reason, message = record.get("reason", ""), record.get("message", "")
+    ax_d.set_title(f"Flight record of an e-stop ({reason})\n{message}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def plot_blackbox(data: Mapping[str, Sequence[Mapping[str, Any]]], out: Path) -> Path:
+    """The last e-stop's flight record in a recording (`/blackbox`)."""
+    records = data.get("/blackbox", [])
+    if not records:
+        raise UsageError("the recording has no /blackbox: no e-stop happened while it ran")
+    return plot_flight(records[-1], out)
+
+
 FIGURES = {
     "path": plot_path,
     "velocity": plot_velocity,
     "wheels": plot_wheels,
     "sonar": plot_sonar,
+    "blackbox": plot_blackbox,
 }
 
 
 def plot_recording(
-    path: str | Path, out_dir: str | Path, which: Iterable[str] = tuple(FIGURES)
+    path: str | Path, out_dir: str | Path, which: Iterable[str] | None = None
 ) -> list[Path]:
-    """Write the figures of a recording as PNGs into `out_dir`; return their paths."""
+    """Write the figures of a recording as PNGs into `out_dir`; return their paths. By default
+    every figure, the flight record only when an e-stop left one."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -484,4 +533,6 @@ def plot_recording(
     except OSError as exc:
         raise UsageError(f"cannot create {target}: {exc.strerror or exc}") from None
     stem = Path(path).stem
+    if which is None:
+        which = [name for name in FIGURES if name != "blackbox" or data.get("/blackbox")]
     return [FIGURES[name](data, target / f"{stem}_{name}.png") for name in which]

@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("run", "run a task file headless on world, IPC-2 and IPC-1; exit 0 done, 1 failed"),
     "export": ("export", "write a recording's channels as CSV files, one per channel"),
     "plot": ("plot", "plot a recording: path, velocity, wheel tracking, sonar (PNG)"),
+    "blackbox": ("blackbox", "fetch IPC-1's flight record of its last e-stop: JSON and a PNG"),
     "router": ("router", "a Zenoh router for a lab's discovery (network.router): hosts meet there"),
     "ros2": ("ros2", "the running platform as a ROS 2 node (rmw_zenoh): /odom, /tf, /cmd_vel ..."),
     "foxglove": ("foxglove", "serve the running platform to the Foxglove app, live (WebSocket)"),

@@ -41,3 +41,14 @@ def test_unknown_command_is_a_usage_error(capsys):
     except SystemExit as exit_:
         assert exit_.code == 2
     assert "invalid choice: 'fly'" in capsys.readouterr().err
+
+
+def test_blackbox_without_ipc1_fails_naming_why_and_writes_nothing(tmp_path, net_overrides, capsys):
+    # Nothing runs on these free loopback ports: no IPC-1 answers, so there is no record to
+    # write; the command says so (exit 1, a RunFailed) instead of writing an empty file.
+    sets = [a for o in net_overrides for a in ("--set", o)]
+    code = main(["blackbox", "-o", str(tmp_path / "out"), "--timeout", "0.5", *sets])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "no flight record" in err and "no reply from IPC-1" in err, err
+    assert list((tmp_path / "out").iterdir()) == []

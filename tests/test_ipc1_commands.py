@@ -84,6 +84,7 @@ def test_bad_requests_are_refused_with_a_reason(
 
 
 def test_mode_refusals(rig: Rig) -> None:
+    refused(send(rig, {"cmd": "blackbox"}), "no e-stop since IPC-1 started")
     refused(send(rig, {"cmd": "pause"}), "no mission is running")
     refused(send(rig, {"cmd": "resume"}), "no mission is running")
     refused(send(rig, {"cmd": "abort"}), "no mission is running")
@@ -111,6 +112,9 @@ def test_mode_refusals(rig: Rig) -> None:
 
     assert send(rig, {"cmd": "estop"})["ok"]
     assert rig.c.system.mode is Mode.ESTOP
+    box = send(rig, {"cmd": "blackbox"})  # the operator's e-stop kept the servo's last ticks
+    assert box["ok"] and box["record"]["reason"] == "operator", box.get("reason")
+    assert box["record"]["columns"]["t_s"][-1] == box["record"]["t"]
     refused(send(rig, {"cmd": "jog", "dir": "forward"}), "e-stop is latched", "reset")
     refused(send(rig, {"cmd": "start", "text": "line by 1 0"}), "e-stop is latched")
     assert send(rig, {"cmd": "reset"})["ok"]

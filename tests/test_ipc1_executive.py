@@ -7,6 +7,7 @@ centre the paper's construction gives, and so on.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 
@@ -14,6 +15,7 @@ import pytest
 from ipc1_harness import Rig
 
 from ipc1_control.bases import Mode
+from ipc1_control.flight import FLIGHT_S
 from ipc1_control.jog import JogCommand
 from omnilab.robot import Robot
 from sim.worldfile import Wall, World
@@ -92,6 +94,29 @@ def test_arcs_follow_the_papers_geometry(
     assert abs(math.degrees(heading) - end_heading_deg) < 1.0
 
 
+def check_flight_record(rig: Rig, estop: dict) -> None:
+    """The e-stop kept the servo's last FLIGHT_S, one row per tick, ending at the trip, and
+    the tripped wheel's currents in it show the push: the trip ("load" or "current") needs
+    the wheel's current above its limit for time_s before it, while at constant speed in free
+    space the motor only turns its own viscous friction and the floor's drag (docs/SIM.md), a
+    small fraction of that limit."""
+    record = rig.c.last_flight
+    assert record is not None and record.t_s == estop["t"]
+    dt = rig.robot.rates.servo_period_s
+    cols = record.columns()
+    t = [v - record.t_s for v in cols["t_s"]]
+    assert len(t) == round(FLIGHT_S / dt)  # the robot had run longer than that
+    assert t[-1] == 0.0 and all(abs(b - a - dt) < 1e-9 for a, b in itertools.pairwise(t))
+    wheel = estop["wheel"]
+    current = cols[f"current_a_{wheel}"]
+    time_s = rig.robot.overload.time_s
+    push = [i for i, v in zip(current, t, strict=True) if v > -time_s]
+    cruise = [i for i, v in zip(current, t, strict=True) if -2.0 <= v < -1.0]  # before contact
+    limit = min(rig.robot.overload.load_current_limit_a, rig.robot.overload.current_limit_a)
+    assert abs(sum(push) / len(push)) > limit
+    assert abs(sum(cruise) / len(cruise)) < 0.2 * limit
+
+
 def test_driving_into_a_wall_with_sonar_off_ends_in_an_estop_naming_the_wheel(
     robot: Robot,
 ) -> None:
@@ -110,10 +135,12 @@ def test_driving_into_a_wall_with_sonar_off_ends_in_an_estop_naming_the_wheel(
     x, _, _ = rig.truth_xy()
     assert x < 0.7 + 0.01  # the wall stopped it, it did not pass through
     assert rig.c.mission.phase.value == "aborted"
+    check_flight_record(rig, estops[0])
     # Latched: duties stay zero, nothing moves, until an explicit reset.
     rig.run(0.5)
     assert rig.c.system.mode is Mode.ESTOP
     assert all(d == 0.0 for d in rig.c.system.wheels.duty)
+    assert rig.c.last_flight is not None and rig.c.last_flight.t_s == estops[0]["t"]  # kept
     rig.c.reset(rig.clock.now())
     rig.run(0.1)
     assert rig.c.system.mode is Mode.IDLE

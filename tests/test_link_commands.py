@@ -34,7 +34,8 @@ SAMPLES: list[Request] = [
     RecordRequest("start", "run.mcap"),
     RecordRequest("stop"),
     *(cls() for name, cls in REQUESTS.items() if name in ("stop", "pause", "resume", "abort",
-                                                           "estop", "reset", "status")),
+                                                           "estop", "reset", "status",
+                                                           "blackbox")),
 ]  # fmt: skip
 
 

@@ -14,9 +14,12 @@ from typing import Any
 import pytest
 from mcap.reader import make_reader
 
+from ipc1_control.flight import FLIGHT_S
 from link.frames import Message, SonarScan
 from omnilab.errors import RunFailed
+from omnilab.recording import load_recording
 from omnilab.robot import Robot, load_robot
+from omnilab_app.analysis import plot_recording
 from omnilab_app.virtual import VirtualRun, run_virtual
 from sim.worldfile import Box, Wall, World, load_world
 
@@ -190,11 +193,14 @@ def test_cut_line_pauses_and_resumes_by_itself(robot: Robot) -> None:
     assert math.hypot(s.truth["x"] - 2.4, s.truth["y"]) < 0.02, s.text()
 
 
-def test_wall_with_sonar_off_estops_naming_the_wheel(robot: Robot) -> None:
+def test_wall_with_sonar_off_estops_naming_the_wheel(robot: Robot, tmp_path: Path) -> None:
     """Sonars off, a wall 0.8 m ahead, a 2 m line: the chassis (r 0.25 m) hits the wall, the
-    wheels stall, the overload check trips and the e-stop event names a wheel; exit code 1."""
+    wheels stall, the overload check trips and the e-stop event names a wheel; exit code 1.
+    The recording has the e-stop's flight record (/blackbox), which `omnilab plot` draws."""
     world = World(name="wall ahead", wall=(Wall(id="w", a_m=(0.8, -2.0), b_m=(0.8, 2.0)),))
-    s = run_virtual(robot, world, "sonar off all\nspeed 0.3\naccel 0.5\nline by 2 0\n", seed=3)
+    rec = tmp_path / "wall.mcap"
+    mission = "sonar off all\nspeed 0.3\naccel 0.5\nline by 2 0\n"
+    s = run_virtual(robot, world, mission, seed=3, record=rec)
     assert not s.completed and s.exit_code == 1
     assert s.estops == 1, s.text()
     estop = next(e for e in s.events if e["event"] == "estop")
@@ -202,6 +208,12 @@ def test_wall_with_sonar_off_estops_naming_the_wheel(robot: Robot) -> None:
     assert estop["wheel"] in s.result
     # Stopped at the wall: centre at 0.8 - thickness/2 - radius = 0.5 m, give or take slop.
     assert 0.40 < s.truth["x"] < 0.56, s.text()
+    (box,) = load_recording(rec)["/blackbox"]  # one e-stop, one flight record
+    assert box["t"] == estop["t"] and box["wheels"] == [w.name for w in robot.wheels.wheel]
+    assert box["ticks"] == round(FLIGHT_S / robot.rates.servo_period_s)
+    assert box["columns"]["t_s"][-1] == estop["t"]
+    figures = plot_recording(rec, tmp_path / "fig")
+    assert tmp_path / "fig" / "wall_blackbox.png" in figures
 
 
 def test_faulty_line_completes_counts_errors_and_stores_only_what_was_sent(

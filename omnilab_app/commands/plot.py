@@ -6,7 +6,7 @@ import argparse
 
 from omnilab.errors import UsageError
 
-FIGURE_NAMES = ("path", "velocity", "wheels", "sonar")
+FIGURE_NAMES = ("path", "velocity", "wheels", "sonar", "blackbox")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -19,7 +19,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="NAME",
         action="append",
         default=[],
-        help=f"only this figure (repeatable): {', '.join(FIGURE_NAMES)}",
+        help=f"only this figure (repeatable): {', '.join(FIGURE_NAMES)} (default: all; "
+        "blackbox when the recording has an e-stop's flight record)",
     )
 
 
@@ -29,6 +30,6 @@ def run(args: argparse.Namespace) -> int:
     for name in args.only:
         if name not in FIGURE_NAMES:
             raise UsageError(f"--only {name!r}: unknown figure; expected {', '.join(FIGURE_NAMES)}")
-    for path in plot_recording(args.recording, args.out, args.only or FIGURE_NAMES):
+    for path in plot_recording(args.recording, args.out, args.only or None):
         print(path)
     return 0

@@ -7,14 +7,18 @@ from __future__ import annotations
 import itertools
 import json
 import signal
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import pytest
 import zenoh
 from integration.harness import Stack
 
+from ipc1_control.flight import FLIGHT_S
 from link.client import Ipc1Client
 from omnilab_app.launcher import wait_for
 
@@ -221,7 +225,7 @@ WALL_FACE_X_M = 4.0
 
 @pytest.mark.timeout(60)
 def test_driving_blind_into_a_wall_trips_the_overload_estop_which_stays_latched(
-    stack: Stack,
+    stack: Stack, tmp_path: Path
 ) -> None:
     stack.up(world=WALL_WORLD)
     r_body = stack.robot.body.radius_m
@@ -249,5 +253,31 @@ def test_driving_blind_into_a_wall_trips_the_overload_estop_which_stays_latched(
     assert stack.status()["mode"] == "estop"
     assert stack.client.jog("back")["ok"] is False
     assert stack.client.start_text("line by -0.5 0")["ok"] is False
+    # The flight recorder kept the servo's last FLIGHT_S before the trip: `omnilab blackbox`
+    # fetches it as a user would, as JSON and a figure. The tripped wheel's currents in it are
+    # the push the trip was decided on: above the load limit over the last time_s.
+    out = tmp_path / "blackbox"
+    done = subprocess.run(
+        [sys.executable, "-m", "omnilab_app.cli", "blackbox", "-o", str(out), *stack.sets],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    (json_path,) = out.glob("blackbox-*.json")
+    (png_path,) = out.glob("blackbox-*.png")
+    assert png_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    record = json.loads(json_path.read_text())
+    assert record["t"] == estop["t"] and record["reason"] == "load", record["message"]
+    dt = stack.robot.rates.servo_period_s
+    cols = record["columns"]
+    assert record["ticks"] == len(cols["t_s"]) == round(FLIGHT_S / dt)
+    assert cols["t_s"][-1] == estop["t"]
+    push = [
+        i
+        for i, t in zip(cols[f"current_a_{estop['wheel']}"], cols["t_s"], strict=True)
+        if t > estop["t"] - ov.time_s
+    ]
+    assert abs(sum(push) / len(push)) > limit_a
     assert stack.client.reset()["ok"]
     stack.require(lambda: stack.status().get("mode") == "idle", 2.0, "idle after reset")
