@@ -11,6 +11,7 @@ task file of a `start` are IPC-1's to check (ipc1_control/commands.py). Every re
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -163,6 +164,13 @@ REQUESTS: dict[str, type[Request]] = {
 COMMANDS = tuple(REQUESTS)
 
 
+@functools.cache
+def _shape(name: str) -> tuple[tuple[dataclasses.Field[Any], ...], dict[str, Any]]:
+    """A command's fields and resolved type hints, once (a held jog key sends 10 a second)."""
+    cls = REQUESTS[name]
+    return dataclasses.fields(cls), typing.get_type_hints(cls)
+
+
 def request_from_dict(obj: Any) -> Request:
     """The request in a decoded `ipc1/cmd` payload; RequestError naming what is wrong."""
     if not isinstance(obj, Mapping):
@@ -184,8 +192,7 @@ def request_from_dict(obj: Any) -> Request:
             f"{COMMAND_VERSION}; update omnilab on the robot",
             name,
         )
-    fields = dataclasses.fields(cls)
-    hints = typing.get_type_hints(cls)
+    fields, hints = _shape(name)
     known = [f.name for f in fields]
     args = {k: v for k, v in obj.items() if k not in ("cmd", "version")}
     for key in args:
