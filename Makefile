@@ -26,7 +26,8 @@ $(STAMP): pyproject.toml
 # The 1 ms paths' modules compiled by mypyc in place (omnilab/kernels.py), again whenever one of
 # them changes; without a C compiler the pure modules run (the build says so and does not fail).
 KERNEL_SOURCES := omnilab/geometry.py link/bus.py ipc1_control/kinematics.py \
-	ipc1_control/pid.py ipc1_control/servo_loop.py ipc1_control/overload.py sim/motor.py sim/plant.py
+	ipc1_control/pid.py ipc1_control/servo_loop.py ipc1_control/overload.py ipc1_control/flight.py \
+	sim/motor.py sim/plant.py
 KSTAMP := $(VENV)/.kernels-stamp
 $(KSTAMP): $(STAMP) $(KERNEL_SOURCES) omnilab/kernels.py
 	$(BIN)/python -c 'import sys, omnilab.kernels as k; sys.exit(k.main(["build"]))' \

@@ -369,7 +369,10 @@ class Controller:
             self._state_world_t,
             self.servo.lag_ticks,
             self.servo.controller_dt_s,
-            out,
+            out.duties,
+            out.targets_rad,
+            out.positions_rad,
+            out.velocities_rad_s,
             self._current,
         )
         if fresh and not self.drive_lost and self.servo.lag_ticks >= self.drive_timeout_ticks:

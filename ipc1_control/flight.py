@@ -5,10 +5,9 @@ An e-stop says what tripped it (the overload check's evidence is in its event), 
 robot got there: whether the duties had been saturated for a second, the world had stalled, the
 targets had run away from the wheels. The 10 ms `/wheels` of a recording is too coarse for
 that, and most e-stops happen when nothing is being recorded. So the servo task notes each
-tick's figures in a ring of the last `capacity_ticks` ticks (a tuple of what it already has:
-no copy, no arrays), and the e-stop freezes a copy of the ring (one list copy in the tick). The
-columns are built only when someone reads the record: `omnilab blackbox`, or the recording
-(`/blackbox`) when one was running.
+tick's figures in a ring of the last `capacity_ticks` ticks (floats in lists made at start-up),
+and the e-stop freezes a copy of the ring as columns (19 list copies, in the tick that trips):
+`omnilab blackbox` fetches it, and a recording running at the time gets it as `/blackbox`.
 
 Pure: no Zenoh, no files.
 """
@@ -16,26 +15,13 @@ Pure: no Zenoh, no files.
 from __future__ import annotations
 
 import json
-from collections import deque
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 FLIGHT_S = 2.0  # how much of the servo's past an e-stop keeps: ten overload windows (0.2 s)
 NO_FLIGHT = "no e-stop since IPC-1 started: nothing in the flight recorder yet"
-
-
-class _Output(Protocol):
-    """What the recorder reads of a `ServoOutput` (the tick's plain-float tuples)."""
-
-    @property
-    def duties(self) -> tuple[float, ...]: ...
-    @property
-    def targets_rad(self) -> tuple[float, ...]: ...
-    @property
-    def positions_rad(self) -> tuple[float, ...]: ...
-    @property
-    def velocities_rad_s(self) -> tuple[float, ...]: ...
 
 
 # Per tick: the scalars, then one column per wheel for each of these, in wheel order.
@@ -45,7 +31,7 @@ PER_WHEEL = ("duty", "target_rad", "position_rad", "velocity_rad_s", "current_a"
 
 @dataclass(frozen=True)
 class FlightRecord:
-    """The servo's ticks before one e-stop, oldest first; `rows` as noted, `columns()` to read.
+    """The servo's ticks before one e-stop, oldest first, one list per figure (`columns`).
 
     `t_s`: IPC-1's clock at the e-stop; `world_t_s` of a tick is the world time of the drive
     state it closed the loop on (None before the first); `lag_ticks` how far that is behind
@@ -56,30 +42,11 @@ class FlightRecord:
     reason: str
     message: str
     wheels: tuple[str, ...]
-    rows: tuple[tuple[Any, ...], ...]
+    columns: dict[str, list[Any]]
 
-    def columns(self) -> dict[str, list[Any]]:
-        """One list per figure: t_s, world_t_s, ..., duty_w1, duty_w2, ..., current_a_w3."""
-        out: dict[str, list[Any]] = {name: [] for name in SCALARS}
-        for quantity in PER_WHEEL:
-            for wheel in self.wheels:
-                out[f"{quantity}_{wheel}"] = []
-        scalars = [out[name] for name in SCALARS]
-        per_wheel = [[out[f"{q}_{w}"] for w in self.wheels] for q in PER_WHEEL]
-        for t_s, world_t_s, lag, dt_s, output, currents in self.rows:
-            for column, value in zip(scalars, (t_s, world_t_s, lag, dt_s), strict=True):
-                column.append(value)
-            values = (
-                output.duties,
-                output.targets_rad,
-                output.positions_rad,
-                output.velocities_rad_s,
-                currents,
-            )
-            for columns, wheel_values in zip(per_wheel, values, strict=True):
-                for column, value in zip(columns, wheel_values, strict=False):
-                    column.append(float(value))
-        return out
+    @property
+    def ticks(self) -> int:
+        return len(self.columns["t_s"])
 
     def header(self) -> dict[str, Any]:
         """What tripped, when, the wheels and how many ticks: the record without its columns."""
@@ -88,12 +55,12 @@ class FlightRecord:
             "reason": self.reason,
             "message": self.message,
             "wheels": list(self.wheels),
-            "ticks": len(self.rows),
+            "ticks": self.ticks,
         }
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: the header and the columns (the `/blackbox` message of a recording)."""
-        return {**self.header(), "columns": self.columns()}
+        return {**self.header(), "columns": self.columns}
 
 
 def flight_reply(record: FlightRecord | None) -> str:
@@ -104,24 +71,37 @@ def flight_reply(record: FlightRecord | None) -> str:
     shares it with the 1 ms tick."""
     if record is None:
         return json.dumps({"ok": False, "cmd": "blackbox", "reason": f"'blackbox': {NO_FLIGHT}"})
-    head = record.header()
     columns = ", ".join(
-        f"{json.dumps(name)}: {json.dumps(values)}" for name, values in record.columns().items()
+        f"{json.dumps(name)}: {json.dumps(values)}" for name, values in record.columns.items()
     )
     return (
         '{"ok": true, "cmd": "blackbox", "record": '
-        f'{json.dumps(head)[:-1]}, "columns": {{{columns}}}}}}}'
+        f'{json.dumps(record.header())[:-1]}, "columns": {{{columns}}}}}}}'
     )
 
 
 class FlightRecorder:
-    """A ring of the servo's last ticks; `freeze` keeps a copy at an e-stop."""
+    """A ring of the servo's last ticks, one preallocated list of floats per figure; `freeze`
+    keeps a copy at an e-stop.
+
+    Floats in lists made at start-up, not a tuple a tick: objects kept alive for two seconds
+    would be promoted through the collector's generations and walked by it (28 collections of
+    up to 1.5 ms in 20 s, measured, against 2 without), inside IPC-1's tick. Compiled with the
+    kernels (omnilab/kernels.py): the stores cost ~0.5 us a tick.
+    """
 
     def __init__(self, wheels: Sequence[str], capacity_ticks: int):
         if capacity_ticks < 1:
             raise ValueError(f"capacity_ticks must be >= 1, got {capacity_ticks}")
-        self.wheels = tuple(wheels)
-        self._ring: deque[tuple[Any, ...]] = deque(maxlen=capacity_ticks)
+        self.wheels: tuple[str, ...] = tuple(wheels)
+        self._n = len(self.wheels)
+        self._capacity = capacity_ticks
+        self._scalars: list[list[float]] = [[0.0] * capacity_ticks for _ in SCALARS]
+        self._per_wheel: list[list[float]] = [
+            [0.0] * capacity_ticks for _ in range(len(PER_WHEEL) * self._n)
+        ]
+        self._next = 0  # the slot the next tick goes to
+        self._filled = 0  # slots holding a tick
 
     def note(
         self,
@@ -129,12 +109,50 @@ class FlightRecorder:
         world_t_s: float | None,
         lag_ticks: int,
         controller_dt_s: float,
-        output: _Output,
-        currents_a: Sequence[float],
+        duties: tuple[float, ...],
+        targets_rad: tuple[float, ...],
+        positions_rad: tuple[float, ...],
+        velocities_rad_s: tuple[float, ...],
+        currents_a: tuple[float, ...],
     ) -> None:
-        """One servo tick (its output and the drive state's currents it closed the loop on)."""
-        self._ring.append((t_s, world_t_s, lag_ticks, controller_dt_s, output, currents_a))
+        """One servo tick: its output's tuples (`ServoOutput`) and the drive state's currents
+        it closed the loop on, each in wheel order."""
+        i = self._next
+        scalars = self._scalars
+        scalars[0][i] = t_s
+        scalars[1][i] = math.nan if world_t_s is None else world_t_s
+        scalars[2][i] = float(lag_ticks)
+        scalars[3][i] = controller_dt_s
+        columns, n = self._per_wheel, self._n
+        j = 0
+        for values in (duties, targets_rad, positions_rad, velocities_rad_s, currents_a):
+            m = len(values)
+            for k in range(n):  # a short tuple (a malformed state): not a number
+                columns[j + k][i] = values[k] if k < m else math.nan
+            j += n
+        self._next = i + 1 if i + 1 < self._capacity else 0
+        if self._filled < self._capacity:
+            self._filled += 1
+
+    def _ordered(self, column: list[float]) -> list[float]:
+        """The column's ticks, oldest first."""
+        if self._filled < self._capacity:
+            return column[: self._filled]
+        return column[self._next :] + column[: self._next]
 
     def freeze(self, t_s: float, reason: str, message: str) -> FlightRecord:
         """The ring as it is now, for an e-stop at `t_s` (a copy: the ring goes on)."""
-        return FlightRecord(t_s, reason, message, self.wheels, tuple(self._ring))
+        out: dict[str, list[Any]] = {}
+        for name, column in zip(SCALARS, self._scalars, strict=True):
+            values: list[Any] = self._ordered(column)
+            if name == "world_t_s":
+                values = [None if v != v else v for v in values]  # NaN: no state yet
+            elif name == "lag_ticks":
+                values = [int(v) for v in values]
+            out[name] = values
+        j = 0
+        for quantity in PER_WHEEL:
+            for wheel in self.wheels:
+                out[f"{quantity}_{wheel}"] = self._ordered(self._per_wheel[j])
+                j += 1
+        return FlightRecord(t_s, reason, message, self.wheels, out)

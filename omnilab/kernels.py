@@ -48,6 +48,7 @@ MODULES = (
     "ipc1_control.pid",
     "ipc1_control.servo_loop",
     "ipc1_control.overload",
+    "ipc1_control.flight",
     "sim.motor",
     "sim.plant",
 )

@@ -3,31 +3,29 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from typing import Any
 
 import pytest
 
 from ipc1_control.flight import NO_FLIGHT, FlightRecorder, flight_reply
 
 
-@dataclass(frozen=True)
-class Out:  # the four tuples the recorder reads of a ServoOutput
-    duties: tuple[float, ...]
-    targets_rad: tuple[float, ...]
-    positions_rad: tuple[float, ...]
-    velocities_rad_s: tuple[float, ...]
-
-
-def tick(k: int) -> tuple[float, float, int, float, Out, tuple[float, ...]]:
-    """Tick k of a made-up run: every figure a different function of k, so that a column
-    holding another's values, or a row out of place, shows."""
-    out = Out(
-        duties=(0.01 * k, -0.01 * k),
-        targets_rad=(1.0 * k, 2.0 * k),
-        positions_rad=(1.0 * k - 0.5, 2.0 * k - 0.5),
-        velocities_rad_s=(3.0 * k, 4.0 * k),
+def tick(k: int) -> tuple[Any, ...]:
+    """`note`'s arguments for tick k of a made-up run: every figure a different function of k,
+    so that a column holding another's values, or a row out of place, shows; no drive state
+    yet at tick 0."""
+    world_t_s = None if k == 0 else 0.001 * k - 0.002
+    return (
+        0.001 * k,
+        world_t_s,
+        2,
+        0.001 if k % 3 else 0.0,
+        (0.01 * k, -0.01 * k),  # duties
+        (1.0 * k, 2.0 * k),  # targets
+        (1.0 * k - 0.5, 2.0 * k - 0.5),  # positions
+        (3.0 * k, 4.0 * k),  # velocities
+        (0.1 * k, 0.2 * k),  # currents
     )
-    return (0.001 * k, 0.001 * k - 0.002, 2, 0.001 if k % 3 else 0.0, out, (0.1 * k, 0.2 * k))
 
 
 def test_the_record_holds_the_last_ticks_oldest_first_one_column_per_figure() -> None:
@@ -35,7 +33,7 @@ def test_the_record_holds_the_last_ticks_oldest_first_one_column_per_figure() ->
     for k in range(12):
         rec.note(*tick(k))
     record = rec.freeze(0.011, "load", "E-STOP overload on wheel w1")
-    cols = record.columns()
+    cols = record.columns
     kept = range(7, 12)  # the ring keeps the last 5 of ticks 0 ... 11
     assert cols["t_s"] == [0.001 * k for k in kept]
     assert cols["world_t_s"] == [0.001 * k - 0.002 for k in kept]
@@ -67,8 +65,9 @@ def test_a_frozen_record_stays_as_it_was_while_the_ring_goes_on() -> None:
     record = rec.freeze(0.002, "operator", "operator emergency stop")
     for k in range(3, 10):
         rec.note(*tick(k))
-    assert record.columns()["t_s"] == [0.001 * k for k in range(3)]
-    assert rec.freeze(0.009, "operator", "").columns()["t_s"] == [0.001 * k for k in range(7, 10)]
+    assert record.columns["t_s"] == [0.001 * k for k in range(3)]
+    assert record.columns["world_t_s"] == [None, -0.001, 0.0]  # None: no drive state yet
+    assert rec.freeze(0.009, "operator", "").columns["t_s"] == [0.001 * k for k in range(7, 10)]
 
 
 def test_the_reply_is_the_record_as_json_or_a_refusal_naming_why() -> None:

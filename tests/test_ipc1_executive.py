@@ -103,7 +103,7 @@ def check_flight_record(rig: Rig, estop: dict) -> None:
     record = rig.c.last_flight
     assert record is not None and record.t_s == estop["t"]
     dt = rig.robot.rates.servo_period_s
-    cols = record.columns()
+    cols = record.columns
     t = [v - record.t_s for v in cols["t_s"]]
     assert len(t) == round(FLIGHT_S / dt)  # the robot had run longer than that
     assert t[-1] == 0.0 and all(abs(b - a - dt) < 1e-9 for a, b in itertools.pairwise(t))
