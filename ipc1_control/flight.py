@@ -59,25 +59,25 @@ class FlightRecord:
         }
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready: the header and the columns (the `/blackbox` message of a recording)."""
+        """JSON-ready: the header and the columns."""
         return {**self.header(), "columns": self.columns}
+
+    def to_json(self) -> str:
+        """`to_dict()` as JSON, encoded a column at a time (2000 numbers, ~2 ms each here): one
+        `json.dumps` of the whole record holds the GIL for ~50 ms in one C call, in a thread
+        that shares it with the 1 ms tick (the Zenoh thread of the `blackbox` command, the
+        recorder's writer for `/blackbox`)."""
+        columns = ", ".join(
+            f"{json.dumps(name)}: {json.dumps(values)}" for name, values in self.columns.items()
+        )
+        return f'{json.dumps(self.header())[:-1]}, "columns": {{{columns}}}}}'
 
 
 def flight_reply(record: FlightRecord | None) -> str:
-    """The `blackbox` command's JSON reply: the last e-stop's record, or a refusal.
-
-    Encoded a column at a time (~2000 numbers, about a millisecond each): one `json.dumps` of the
-    whole record would hold the GIL for tens of milliseconds in one C call, in a thread that
-    shares it with the 1 ms tick."""
+    """The `blackbox` command's JSON reply: the last e-stop's record, or a refusal."""
     if record is None:
         return json.dumps({"ok": False, "cmd": "blackbox", "reason": f"'blackbox': {NO_FLIGHT}"})
-    columns = ", ".join(
-        f"{json.dumps(name)}: {json.dumps(values)}" for name, values in record.columns.items()
-    )
-    return (
-        '{"ok": true, "cmd": "blackbox", "record": '
-        f'{json.dumps(record.header())[:-1]}, "columns": {{{columns}}}}}}}'
-    )
+    return '{"ok": true, "cmd": "blackbox", "record": ' + record.to_json() + "}"
 
 
 class FlightRecorder:
@@ -134,20 +134,21 @@ class FlightRecorder:
         if self._filled < self._capacity:
             self._filled += 1
 
-    def _ordered(self, column: list[float]) -> list[float]:
-        """The column's ticks, oldest first."""
+    def _ordered(self, column: list[float]) -> list[Any]:
+        """The column's ticks, oldest first; NaN (no state yet, a malformed one) as None, which
+        JSON can say."""
         if self._filled < self._capacity:
-            return column[: self._filled]
-        return column[self._next :] + column[: self._next]
+            values = column[: self._filled]
+        else:
+            values = column[self._next :] + column[: self._next]
+        return [None if v != v else v for v in values]
 
     def freeze(self, t_s: float, reason: str, message: str) -> FlightRecord:
         """The ring as it is now, for an e-stop at `t_s` (a copy: the ring goes on)."""
         out: dict[str, list[Any]] = {}
         for name, column in zip(SCALARS, self._scalars, strict=True):
-            values: list[Any] = self._ordered(column)
-            if name == "world_t_s":
-                values = [None if v != v else v for v in values]  # NaN: no state yet
-            elif name == "lag_ticks":
+            values = self._ordered(column)
+            if name == "lag_ticks":
                 values = [int(v) for v in values]
             out[name] = values
         j = 0

@@ -221,10 +221,11 @@ SCENE_UPDATE = _obj(
 
 
 class LazyRecord(Protocol):
-    """A record whose message the writer thread builds (`to_dict`), not the tick that hands it
-    in: IPC-1's flight record is thousands of values, made only when an e-stop is recorded."""
+    """A record that encodes its own message (`to_json`), on the writer thread: IPC-1's flight
+    record is 38,000 numbers, which one `json.dumps` would hold the GIL over for ~50 ms; it
+    encodes them a column at a time."""
 
-    def to_dict(self) -> dict[str, Any]: ...
+    def to_json(self) -> str: ...
 
 
 @dataclass(frozen=True)
@@ -269,6 +270,12 @@ WORLD_FRAME = "world"
 # Event kinds and their Foxglove log level.
 _ERROR_EVENTS = {"estop", "task_failed", "mission_aborted", "mission_failed"}
 _WARN_EVENTS = {"pause", "pause_cause", "link_down", "replan", "obstacle"}
+
+
+def topic_of(channel: str) -> str:
+    """The topic a writer's channel name is recorded on ('report' -> '/report')."""
+    name = channel_name(channel)
+    return CHANNELS[name].topic if name in CHANNELS else "/" + name
 
 
 def channel_name(channel: str) -> str:
@@ -428,16 +435,14 @@ def _scene(t_s: float, world: Mapping[str, Any]) -> dict[str, Any]:
 def messages_for(
     channel: str,
     t_s: float,
-    record: Mapping[str, Any] | LazyRecord,
+    record: Mapping[str, Any],
     *,
     foxglove: bool = True,
     pose_mirrors: bool = False,
 ) -> list[tuple[str, dict[str, Any]]]:
     """The (topic, message) pairs one handed-in record becomes (pure; the writer thread's job)."""
-    if not isinstance(record, Mapping):  # a LazyRecord: its message is built here, off the tick
-        record = record.to_dict()
     name = channel_name(channel)
-    topic = CHANNELS[name].topic if name in CHANNELS else "/" + name
+    topic = topic_of(name)
     out: list[tuple[str, dict[str, Any]]] = []
     if name == "events":
         msg = event_record(t_s, record)
@@ -686,6 +691,10 @@ class Recorder:
         while self._queue:
             channel, t_s, record = self._queue.popleft()
             try:
+                if not isinstance(record, Mapping):  # a LazyRecord encodes itself, in pieces
+                    file.add(topic_of(channel), t_s, record.to_json().encode())
+                    self.written += 1
+                    continue
                 messages = messages_for(
                     channel, t_s, record, foxglove=self.foxglove, pose_mirrors=self.pose_mirrors
                 )
