@@ -8,6 +8,7 @@ test. Times on the figures are seconds since the recording's first message.
 from __future__ import annotations
 
 import csv
+import json
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -497,6 +498,19 @@ def plot_flight(record: Mapping[str, Any], out: Path) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def write_flight(record: Mapping[str, Any], out_dir: Path, stem: str) -> tuple[Path, Path]:
+    """A flight record (ipc1_control/flight.py, as a dict) as `out_dir/stem.json` and its
+    figure `out_dir/stem.png`: what `omnilab blackbox` and an `omnilab run` that ended in an
+    e-stop leave."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    json_path = out_dir / f"{stem}.json"
+    json_path.write_text(json.dumps(record) + "\n")
+    return json_path, plot_flight(record, out_dir / f"{stem}.png")
 
 
 def plot_blackbox(data: Mapping[str, Sequence[Mapping[str, Any]]], out: Path) -> Path:

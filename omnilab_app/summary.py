@@ -69,6 +69,7 @@ class RunSummary:
     link: dict[str, dict[str, Any]]  # role -> state and counters of that end of the line
     run_dir: str | None = None
     record: str | None = None
+    blackbox: str | None = None  # the e-stop's flight record (JSON, a PNG beside it), if any
     virtual: bool = False
     faults: str = ""  # the fault profile given (--faults), "" for none
     exit_code: int = EXIT_FAILED
@@ -196,6 +197,8 @@ def print_summary(summary: RunSummary) -> None:
     for role, stats in s.link.items():
         table.add_row(f"link at {role}", ", ".join(f"{k} {v}" for k, v in stats.items()))
     table.add_row("logs", str(s.run_dir))
+    if s.blackbox:
+        table.add_row("flight record", f"{s.blackbox} (the servo's last 2 s before the e-stop)")
     if s.record:
         table.add_row("recording", s.record)
     out = Console(file=sys.stdout, width=120)

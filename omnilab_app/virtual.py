@@ -453,8 +453,10 @@ def run_virtual(
     timeout_s: float = DEFAULT_TIMEOUT_S,
     scan_mode: str = "auto",
     metadata: dict[str, str] | None = None,
+    flight_dir: Path | None = None,
 ) -> RunSummary:
-    """Run `mission` on the virtual clock; optionally record it to `record` (MCAP).
+    """Run `mission` on the virtual clock; optionally record it to `record` (MCAP), and leave
+    an e-stop's flight record in `flight_dir` (blackbox.json and .png, as a real run does).
 
     The recording has the channels of a real run (/report, /events, /sonar, /odometry, /plan,
     /truth, /world, the /link and Foxglove mirrors); the file's metadata carries the wall-clock
@@ -482,6 +484,12 @@ def run_virtual(
     if record is not None:
         summary.record = str(record)
     summary.recording_dropped = recorder.dropped
+    flight = run.controller.last_flight
+    if flight_dir is not None and flight is not None:  # as a real run leaves it (commands/run.py)
+        from omnilab_app.analysis import write_flight
+
+        json_path, _ = write_flight(flight.to_dict(), flight_dir, "blackbox")
+        summary.blackbox = str(json_path)
     return summary
 
 
@@ -504,6 +512,7 @@ def run_cli(args: Any, robot: Robot, faults: LinkFaults | None) -> int:
         record=record,
         timeout_s=args.timeout,
         metadata={"source": "omnilab run --virtual", "task": str(args.taskfile)},
+        flight_dir=run_dir,
     )
     summary.run_dir = str(run_dir)
     (run_dir / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2) + "\n")

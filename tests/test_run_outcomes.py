@@ -8,12 +8,14 @@ outcome may not. Both runs are the real command line, `omnilab run` with and wit
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
 import pytest
 from test_run_headless import omnilab_run
 
+from ipc1_control.flight import FLIGHT_S
 from omnilab.robot import load_robot
 
 REPO = Path(__file__).resolve().parent.parent
@@ -57,6 +59,16 @@ def test_a_wall_estop_ends_both_runs_with_the_estop_and_its_reason(tmp_path: Pat
     assert r["event"] == v["event"] == "estop", (real["result"], virt["result"])
     assert r["wheel"] in WHEELS and v["wheel"] in WHEELS
     assert r["why"] == v["why"], (real["result"], virt["result"])
+    # Each run left the e-stop's flight record in its run folder: the servo's last FLIGHT_S
+    # up to the trip, whose message is the e-stop's (the result is "estop: <message>").
+    for s, where in ((real, "real"), (virt, "virtual")):
+        box = Path(s["blackbox"])
+        assert box.parent == tmp_path / where / "run", box
+        assert box.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
+        record = json.loads(box.read_text())
+        assert s["result"] == f"estop: {record['message']}"
+        assert record["ticks"] == round(FLIGHT_S / load_robot().rates.servo_period_s)
+        assert record["columns"]["t_s"][-1] == record["t"]
 
 
 @pytest.mark.integration

@@ -10,7 +10,6 @@ has the same record on `/blackbox` (`omnilab plot --only blackbox`).
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from omnilab.errors import RunFailed, UsageError
@@ -51,15 +50,9 @@ def run(args: argparse.Namespace) -> int:
     if not reply.get("ok"):
         raise RunFailed(f"no flight record: {reply.get('reason', 'no reason given')}")
     record = reply["record"]
-    stem = out / f"blackbox-{float(record['t']):.3f}"
-    json_path = stem.with_suffix(".json")
-    json_path.write_text(json.dumps(record) + "\n")
-    import matplotlib
+    from omnilab_app.analysis import write_flight
 
-    matplotlib.use("Agg")
-    from omnilab_app.analysis import plot_flight
-
-    png = plot_flight(record, stem.with_suffix(".png"))
+    json_path, png = write_flight(record, out, f"blackbox-{float(record['t']):.3f}")
     print(
         f"e-stop at {float(record['t']):.3f} s ({record.get('reason', '')}): "
         f"{record.get('message', '')}"

@@ -431,6 +431,23 @@ def _final_report(run: Run, event: dict[str, Any]) -> Ipc1Report | None:
     return report
 
 
+def keep_flight(run: Run) -> str | None:
+    """After an e-stop, IPC-1's flight record of it as RUN_DIR/blackbox.json (and .png), before
+    the hosts stop and it is gone; the JSON's path, or None (no e-stop, or no record)."""
+    with run._lock:
+        estopped = any(e.get("event") == "estop" for e in run.events)
+    if not estopped:
+        return None
+    reply = run.client.blackbox()
+    if not reply.get("ok"):
+        run.say(f"no flight record of the e-stop: {reply.get('reason', 'no reason given')}")
+        return None
+    from omnilab_app.analysis import write_flight
+
+    json_path, _ = write_flight(reply["record"], run.run_dir, "blackbox")
+    return str(json_path)
+
+
 def summarize(
     run: Run, completed: bool, why: str, report: Ipc1Report | None, t_start: float | None
 ) -> RunSummary:
@@ -504,9 +521,11 @@ def run(args: argparse.Namespace) -> int:
             )
         if not completed:
             state.client.abort()  # a timed-out mission must not keep driving while we stop
+        flight = None if completed else keep_flight(state)
         if record is not None:
             state.finish_recording(record)
         summary = summarize(state, completed, why, report, t_start)
+        summary.blackbox = flight
         (run_dir / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2) + "\n")
         print_summary(summary)
         if not completed:
