@@ -229,6 +229,18 @@ def test_events_read_as_one_line() -> None:
     assert format_event({"event": "mission_done", "t": 3.0}) == "mission_done"
 
 
+def test_an_estop_in_the_log_says_where_its_flight_record_is() -> None:
+    s = ConsoleState()
+    s.on_event({"event": "estop", "t": 1.0, "wheel": "w2", "message": "overcurrent"})
+    s.on_event({"event": "reset", "t": 2.0})
+    lines = [line.split(" ", 1)[1] for line in s.events]  # without the time stamp
+    assert lines == [
+        "estop: overcurrent, wheel w2",
+        "  the servo's last 2 s before it: omnilab blackbox -o DIR",
+        "reset",
+    ]
+
+
 def test_sonar_panel_shows_valid_ranges_and_no_echo(robot: Robot) -> None:
     s = ConsoleState()
     sonar = [{"range_m": 2.5, "valid": True}, {"range_m": None, "valid": False}]

@@ -194,8 +194,11 @@ class ConsoleState:
             self.processes[process].alive = up
 
     def on_event(self, data: dict[str, Any]) -> None:
-        """An `ipc1/events` payload: one line in the log, e.g. 'estop: wheel 2 overcurrent'."""
+        """An `ipc1/events` payload: one line in the log, e.g. 'estop: wheel 2 overcurrent';
+        after an e-stop, where to find how the robot got there."""
         self.log(format_event(data))
+        if data.get("event") == "estop":
+            self.log("  the servo's last 2 s before it: omnilab blackbox -o DIR")
 
     def log(self, text: str, wall_s: float | None = None) -> None:
         stamp = time.strftime(
