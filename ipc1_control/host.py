@@ -217,11 +217,18 @@ def run_ipc1(
             if command.name == "status":  # read-only: answered at once from the last report
                 reply({"ok": True, "cmd": "status", "status": controller.last_report})
                 return
-            if command.name == "blackbox":  # read-only, and large: built here, not in the tick
-                try:
-                    query.reply(keys.ipc1_cmd, flight_reply(controller.last_flight))
-                finally:
-                    query.drop()
+            if command.name == "blackbox":  # read-only, and large (~50 ms to encode): on the
+                # offload worker, neither in the tick nor in the Zenoh thread that delivers the
+                # serial line's bytes
+                record = controller.last_flight
+
+                def answer() -> None:
+                    try:
+                        query.reply(keys.ipc1_cmd, flight_reply(record))
+                    finally:
+                        query.drop()
+
+                sched.offload.post("blackbox-reply", answer)
                 return
             controller.submit(command, reply)
 
