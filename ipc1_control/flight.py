@@ -65,7 +65,7 @@ class FlightRecord:
     def to_json(self) -> str:
         """`to_dict()` as JSON, encoded a column at a time (2000 numbers, ~2 ms each here): one
         `json.dumps` of the whole record holds the GIL for ~50 ms in one C call, in a thread
-        that shares it with the 1 ms tick (the Zenoh thread of the `blackbox` command, the
+        that shares it with the 1 ms tick (the offload worker of the `blackbox` command, the
         recorder's writer for `/blackbox`)."""
         columns = ", ".join(
             f"{json.dumps(name)}: {json.dumps(values)}" for name, values in self.columns.items()
