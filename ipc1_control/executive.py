@@ -489,7 +489,7 @@ class Controller:
             return
         self.last_flight = flight = self.flight.freeze(t_s, reason or "operator", message)
         if self.recorder is not None and self.recorder.active:
-            self.recorder.write("blackbox", t_s, flight)  # its columns built by the writer
+            self.recorder.write("blackbox", t_s, flight)  # encoded by the writer, in pieces
         self._sys.set_mode(Mode.ESTOP, message)
         self.trip_message = message
         self.servo.disable()
