@@ -697,6 +697,7 @@ class Controller:
         executive["landing"] = self.servo.landing
         executive["held_duty_ticks"] = self.servo.held_ticks  # no new state: last duty held
         executive["world_lag_ticks"] = self.servo.lag_ticks  # the world behind IPC-1's clock
+        executive["world_lag_forgiven"] = self.servo.lag_forgiven  # two clocks' rates apart
         prog = self.planning.progress
         return Ipc1Report(
             t=t_s,

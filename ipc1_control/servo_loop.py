@@ -22,6 +22,15 @@ from ipc1_control.servo import Controller, make_controllers
 from omnilab.geometry import Pose2D, Twist
 from omnilab.robot import Robot
 
+# How far apart the rates of the world's clock and IPC-1's may be, as a fraction: hosts on two
+# machines count their 1 ms ticks on two crystals (20-100 ppm apart without NTP), so a world
+# whose clock is slower falls one tick behind every 1/(rate difference) ticks and would reach
+# the drive timeout's "world behind" hold in minutes (40 ticks at 50 ppm: 13 min). A world
+# behind is forgiven one tick after every 1/CLOCK_RATE_TOLERANCE ticks it has been behind, so
+# a rate difference below 1000 ppm never accumulates, while a world starved even to 99.5 % of
+# real time still does (docs/IPC1.md, "The servo on the world's time line").
+CLOCK_RATE_TOLERANCE: Final = 1e-3
+
 
 class ServoOutput:
     """One tick's result, in wheel order.
@@ -140,6 +149,7 @@ class ServoLoop:
         max_duty: float,
         odometer: Odometer | None = None,
         max_lag_ticks: int = 50,
+        clock_rate_tolerance: float = CLOCK_RATE_TOLERANCE,
     ) -> None:
         if len(controllers) != kinematics.wheel_count:
             raise ValueError(f"{len(controllers)} controllers for {kinematics.wheel_count} wheels")
@@ -147,6 +157,8 @@ class ServoLoop:
             raise ValueError(
                 "subdivisions, tick_s, counts_per_wheel_rev and max_lag_ticks must be positive"
             )
+        if not 0.0 < clock_rate_tolerance < 1.0:
+            raise ValueError(f"clock_rate_tolerance {clock_rate_tolerance} not in (0, 1)")
         self.kinematics = kinematics
         self.controllers = list(controllers)
         self.odometer = odometer if odometer is not None else Odometer(kinematics)
@@ -171,6 +183,10 @@ class ServoLoop:
         self._count = 0  # IPC-1 ticks the plan has advanced (the ring's newest index)
         self._lag = 0
         self.lag_clamped = 0  # ticks the world was further behind than the ring holds
+        # One tick of lag forgiven after this many ticks behind: the clocks' rates differ.
+        self._forgive_every = max(1, round(1.0 / clock_rate_tolerance))
+        self._behind_ticks = 0  # ticks behind since the last forgiven one (or since lag 0)
+        self.lag_forgiven = 0  # ticks of lag forgiven so (CLOCK_RATE_TOLERANCE)
         self._previous: tuple[float, ...] | None = None  # wheel angles at the previous tick
         self._step: tuple[float, ...] = self._zeros  # target increment per tick of the period
         self._step_speed: tuple[float, ...] = self._zeros  # the same per second [rad/s]
@@ -241,6 +257,7 @@ class ServoLoop:
         """Plan and targets at `targets`, the world's time taken to be IPC-1's (lag 0)."""
         self._targets = self._plan = targets
         self._lag = 0
+        self._behind_ticks = 0
         k = self._count % self._ring_len
         self._plan_ring[k] = targets
         self._speed_ring[k] = self._zeros
@@ -422,6 +439,15 @@ class ServoLoop:
         lag = self._lag + 1 - s
         if lag < -due_ticks:  # the world ahead of every tick IPC-1 has due: nothing to wait for
             lag = -due_ticks
+        if lag > 0:
+            behind = self._behind_ticks + 1
+            if behind >= self._forgive_every:  # (a slower clock's tick: CLOCK_RATE_TOLERANCE)
+                behind = 0
+                lag -= 1
+                self.lag_forgiven += 1
+            self._behind_ticks = behind
+        else:
+            self._behind_ticks = 0
         if lag > self.max_lag_ticks:
             lag = self.max_lag_ticks
             self.lag_clamped += 1

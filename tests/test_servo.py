@@ -503,6 +503,43 @@ def test_a_world_further_behind_than_the_ring_holds_is_counted(robot: Robot) -> 
     assert loop.lag_ticks == 50 and loop.lag_clamped == 3
 
 
+def _lag_after(loop: ServoLoop, ticks: int, missing_every: int) -> tuple[int, int]:
+    """IPC-1's `ticks` with a world whose clock is slower by 1/missing_every: every
+    missing_every-th tick brings no new state. Returns the largest lag seen and the tick it
+    first reached the drive timeout's 40 (or -1)."""
+    rest = PeriodDisplacement.rest(0)
+    loop.tick(np.zeros(3), rest)
+    worst, hold_at = 0, -1
+    for k in range(1, ticks + 1):
+        loop.tick(np.zeros(3), rest, world_ticks=0 if k % missing_every == 0 else 1)
+        worst = max(worst, loop.lag_ticks)
+        if hold_at < 0 and loop.lag_ticks >= 40:
+            hold_at = k
+    return worst, hold_at
+
+
+def test_a_world_on_a_slower_crystal_never_drifts_into_a_hold(robot: Robot) -> None:
+    # Hosts on two machines: the world's clock 500 ppm slower than IPC-1's (a tick without a new
+    # state every 2000). Unforgiven, the lag grows a tick per 2000: 30 after 60,000 ticks (one
+    # minute), the drive timeout's 40 after 80,000 (IPC-1 holds, "world behind"). Forgiven one
+    # tick per 1000 behind (CLOCK_RATE_TOLERANCE), it never passes 1.
+    loop = ServoLoop.from_robot(robot)
+    worst, _ = _lag_after(loop, 60_000, 2000)
+    assert worst == 1
+    # 30 missing states (ticks 2000, 4000 .. 60,000), each lag of 1 forgiven 1000 ticks later:
+    # all but the last, which is still 1 behind.
+    assert (loop.lag_forgiven, loop.lag_ticks) == (29, 1)
+
+
+def test_a_starved_world_still_falls_behind_into_the_hold(robot: Robot) -> None:
+    # A world at 99.5 % of real time (a tick without a state every 200) is not a crystal: the
+    # lag grows by 1/200 - 1/1000 = 0.004 a tick, so it reaches 40 after ~10,000 ticks (the
+    # first 200 ticks at lag 0 aside) and IPC-1 holds as before.
+    loop = ServoLoop.from_robot(robot)
+    _, hold_at = _lag_after(loop, 12_000, 200)
+    assert 9_800 <= hold_at <= 10_600
+
+
 def test_bad_encoder_sample_is_dropped_with_zero_duty(robot: Robot) -> None:
     loop = ServoLoop.from_robot(robot)
     loop.tick(np.zeros(3), PeriodDisplacement.rest())
