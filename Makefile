@@ -27,7 +27,9 @@ $(STAMP): pyproject.toml
 # them changes; without a C compiler the pure modules run (the build says so and does not fail).
 KERNEL_SOURCES := omnilab/geometry.py link/bus.py ipc1_control/kinematics.py \
 	ipc1_control/pid.py ipc1_control/servo_loop.py ipc1_control/overload.py ipc1_control/flight.py \
-	sim/motor.py sim/plant.py
+	sim/motor.py sim/plant.py omnilab/runtime.py link/line.py link/endpoint.py ipc1_control/bases.py \
+	ipc1_control/mission.py ipc1_control/executive.py sim/sonar.py sim/process.py \
+	ipc2_sonar/schedule.py ipc2_sonar/core.py omnilab_app/virtual.py
 KSTAMP := $(VENV)/.kernels-stamp
 $(KSTAMP): $(STAMP) $(KERNEL_SOURCES) omnilab/kernels.py
 	$(BIN)/python -c 'import sys, omnilab.kernels as k; sys.exit(k.main(["build"]))' \

@@ -27,7 +27,7 @@ from link.endpoint import SerialEndpoint
 from link.frames import CRC, MAX_BODY, Heartbeat, SonarScan, encode_frame
 from link.line import memory_line
 from omnilab.robot import Robot, load_robot
-from omnilab.runtime import Scheduler, VirtualClock
+from omnilab.runtime import Scheduler, Tick, VirtualClock
 
 
 @functools.cache
@@ -74,13 +74,13 @@ def check(data: bytes) -> None:
     endpoint.on_command = lambda _cmd: 0  # IPC-2 applies it (status OK)
     for i in range(0, len(stream), chunk):
         far_end.send(stream[i : i + chunk])
-        endpoint._rx_task(None)  # type: ignore[arg-type]  # the task as the scheduler runs it
+        endpoint._rx_task(Tick(i, clock.now(), 0.001))  # the task as the scheduler runs it
         clock.advance(0.001)
     d = endpoint.deframer
     errors = d.crc_errors + d.framing_errors + d.payload_errors
     frames = d.frames
     far_end.send(tail(len(data) & 0xFFFF))
-    endpoint._rx_task(None)  # type: ignore[arg-type]
+    endpoint._rx_task(Tick(len(stream), clock.now(), 0.001))
     assert d.frames == frames + 2, ("the two good frames after the garbage", frames, d.frames)
     # The idle 0x00 ends the garbage's last candidate frame (one error at most); the good
     # frames after it add none.

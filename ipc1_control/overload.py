@@ -224,6 +224,7 @@ class OverloadMonitor:
         self.config = config
         self.wheel_names = tuple(wheel_names)
         self.model = model
+        self.updates = 0  # calls of `update`: the ticks the check ran on (none through a hold)
         self.tick_s = tick_s
         self.eval_every = eval_every
         n = len(self.wheel_names)
@@ -384,6 +385,7 @@ class OverloadMonitor:
         estimate is built on the world's time line, not on IPC-1's ticks, so a late or jittery
         loop, a repeated state or a missed one does not distort it (see the module docstring).
         """
+        self.updates += 1
         if self._trip is not None:
             return self._trip
         c = self.config

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Protocol
 
 from ipc2_sonar.filter import Reading, SonarFilterBank
@@ -311,7 +311,7 @@ class SonarCore:
                 },
                 "sensors": [t.state() for t in self.filters.tracks],
             },
-            "stats": vars(self.stats).copy(),
+            "stats": asdict(self.stats),
             "scan_id": self._scan_id,
         }
 

@@ -38,9 +38,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
 
-# The hot paths of a tick, in dependency order. ipc1_control.servo is left out: its parameter
-# dataclasses' Literal annotations, which the schema loader reads, do not survive compilation
-# (the PID's law is ipc1_control.pid for that reason).
+# The hot paths of a tick, in dependency order: the arithmetic of the 1 ms paths first, then
+# the code that runs it every tick (the scheduler, the serial line's endpoint, the three hosts'
+# tasks and the virtual run's loop), whose calls between objects were most of a tick's cost once
+# the arithmetic was compiled. Left out: ipc1_control.servo (its parameter dataclasses' Literal
+# annotations, which the schema loader reads, do not survive compilation; the PID's law is
+# ipc1_control.pid for that reason) and link.frames (mypyc rejects the frame records' layout).
 MODULES = (
     "omnilab.geometry",
     "link.bus",
@@ -51,6 +54,17 @@ MODULES = (
     "ipc1_control.flight",
     "sim.motor",
     "sim.plant",
+    "omnilab.runtime",
+    "link.line",
+    "link.endpoint",
+    "ipc1_control.bases",
+    "ipc1_control.mission",
+    "ipc1_control.executive",
+    "sim.sonar",
+    "sim.process",
+    "ipc2_sonar.schedule",
+    "ipc2_sonar.core",
+    "omnilab_app.virtual",
 )
 # Frozen dataclasses of the modules above with a written-out __init__ (see the docstring).
 RECORDS = (
@@ -58,6 +72,7 @@ RECORDS = (
     ("omnilab.geometry", "Twist"),
     ("link.bus", "DriveCommand"),
     ("link.bus", "DriveState"),
+    ("omnilab.runtime", "Tick"),
 )
 ROOT = Path(__file__).resolve().parent.parent  # the checkout: each module's source is under it
 MANIFEST = Path(__file__).resolve().with_name("kernels.json")  # written by build(), not in git
@@ -183,7 +198,7 @@ def build(modules: Sequence[str] = MODULES) -> int:
         "from setuptools import setup\n"
         "from mypyc.build import mypycify\n"
         "setup(name='omnilab-kernels', ext_modules=mypycify(sys.argv[1:], separate=True,"
-        " opt_level='3'), script_args=['build_ext', '--inplace', '--build-temp',"
+        " opt_level='3'), script_args=['build_ext', '--inplace', '--parallel', '2', '--build-temp',"
         " 'build/kernels', '--build-lib', 'build/kernels'])\n"
     )
     MANIFEST.unlink(missing_ok=True)  # no half-built set is ever taken for current

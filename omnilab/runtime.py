@@ -131,6 +131,12 @@ class Tick:
     t: float  # the tick's deadline on the scheduler's clock [s]
     period_s: float  # the base tick [s]
 
+    # Written out, as omnilab.geometry's Pose2D (a record a tick; omnilab.kernels.RECORDS).
+    def __init__(self, index: int, t: float, period_s: float) -> None:
+        object.__setattr__(self, "index", index)
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "period_s", period_s)
+
 
 TaskFn = Callable[[Tick], None]
 

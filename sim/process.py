@@ -25,7 +25,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from types import FrameType
 from typing import Any, Protocol
 
@@ -271,7 +271,11 @@ class ShmWorldDriveBus:
     """The world's end of the shared-memory drive bus: owns (creates, unlinks) the segment."""
 
     name = "shm"
-    exchange = exchange_payloads
+
+    def exchange(self, core: WorldCore) -> None:
+        # A method, not `exchange = exchange_payloads`: compiled (omnilab.kernels), a module
+        # function in a class body does not bind as a method.
+        exchange_payloads(self, core)
 
     def __init__(self, robot: Robot):
         from link.shm_bus import ShmDriveOwner, segment_path
@@ -295,7 +299,9 @@ class ZenohWorldDriveBus:
     """`drive/cmd` in (the callback only stores the payload), `drive/state` out."""
 
     name = "zenoh"
-    exchange = exchange_payloads
+
+    def exchange(self, core: WorldCore) -> None:  # a method, as ShmWorldDriveBus's
+        exchange_payloads(self, core)
 
     def __init__(self, session: Any, keys: Keys):
         import zenoh
@@ -456,7 +462,7 @@ def run_world(
             truth_pub.put(core.truth_payload())
 
         def sim_status(_tick: Tick) -> None:
-            t_s, counters = core.plant.t, dict(vars(core.counters))
+            t_s, counters = core.plant.t, asdict(core.counters)
             ticks = sched.stats.counters()  # this tick's counts: they agree with each other
 
             def send() -> None:  # off the tick: the scheduler's percentiles and the JSON
@@ -492,7 +498,7 @@ def run_world(
         stats: dict[str, Any] = {
             "world_time_s": core.plant.t,
             **sched.stats.summary(),
-            **vars(core.counters),
+            **asdict(core.counters),
         }
         say("stopped: " + json.dumps(stats))
         return stats

@@ -140,31 +140,13 @@ def test_late_ticks_back_to_back_or_a_clock_gap_alone_are_no_hold(robot: Robot) 
     assert not events(rig, "drive_lost")
 
 
-class CountingMonitor:
-    """The overload monitor, its `update` calls counted (a wrapper: a compiled kernel's
-    methods cannot be replaced on the instance)."""
-
-    def __init__(self, inner: Any) -> None:
-        self.inner = inner
-        self.calls = [0]
-
-    def update(self, *args: Any, **kwargs: Any) -> Any:
-        self.calls[0] += 1
-        return self.inner.update(*args, **kwargs)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.inner, name)
-
-
 def test_hold_then_back_resyncs_to_where_a_push_moved_the_wheels(robot: Robot) -> None:
     rig, drive = quiet_rig(robot)
     rig.run(0.2)
     drive.quiet = True
     rig.run(0.025)  # hold from the 20th tick
     assert rig.c.drive_lost
-    counting = CountingMonitor(rig.c.overload)
-    rig.c.overload = counting  # type: ignore[assignment]
-    calls = counting.calls
+    updates = rig.c.overload.updates  # the overload check's runs so far
     # While nobody measures, something shoves the robot 0.2 m/s forward (4 N s on 20 kg).
     rig.plant.push(4.0, 0.0, 0.0)
     n_before = len(drive.duties)
@@ -174,7 +156,7 @@ def test_hold_then_back_resyncs_to_where_a_push_moved_the_wheels(robot: Robot) -
     wheels = rig.c.system.wheels
     # Targets frozen at the (last) measured position: no following error builds up.
     assert list(wheels.target_rad) == list(wheels.position_rad)
-    assert calls[0] == 0  # no overload timers run on a hold
+    assert rig.c.overload.updates == updates  # no overload timers run on a hold
     x_push, _, _ = rig.truth_xy()
     assert x_push > 0.01  # the push moved it (0.2 m/s, braked by the shorted motors)
 
@@ -196,7 +178,7 @@ def test_hold_then_back_resyncs_to_where_a_push_moved_the_wheels(robot: Robot) -
     x_after, _, _ = rig.truth_xy()
     assert abs(x_after - x_back) < 0.005
     assert max(abs(d) for duty in drive.duties[-200:] for d in duty) < 0.3
-    assert calls[0] > 0  # the overload check runs again once the loop is closed
+    assert rig.c.overload.updates > updates  # the check runs again once the loop is closed
     assert not events(rig, "estop")
 
 
