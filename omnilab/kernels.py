@@ -3,23 +3,30 @@
 The modules in `MODULES` are plain typed Python and stay the source and the reference. `make
 kernels` (part of the Makefile's set-up: `omnilab.kernels.main(["build"])`) compiles those same
 files with mypyc (it ships with mypy) into extension modules beside them, which Python imports
-before the .py:
-the servo's tick, the odometer, the overload check and the world's plant step then cost about
-two thirds of their interpreted price (the virtual square ran 1.45-1.6 times faster).
+before the .py. Two kinds: the arithmetic of the 1 ms paths (the servo's tick, the odometer, the
+overload check, the world's plant step: about two thirds of their interpreted price, the virtual
+square 1.45-1.6 times faster), and the code that runs it every tick (the scheduler, the serial
+endpoint, the hosts' tasks, the virtual run's loop), whose calls between objects were then most
+of a tick (1.2-1.5 times faster again).
 
 A compiled module is used only while it is what its source says: the build writes the SHA-256
 of each source it compiled to `MANIFEST`, and `KernelGuard` (a meta-path finder that `omnilab`,
-`link`, `ipc1_control` and `sim` install on import) imports the pure source instead when the
-source has changed since (with one warning naming the module), when there is no extension, or
-when OMNILAB_PURE=1 asks for the reference. No C compiler, no mypyc: the build says so and the pure
-modules run, with the same results (tests/test_kernels.py holds the two to the same bytes).
+`link`, `ipc1_control`, `sim`, `ipc2_sonar` and `omnilab_app` install on import) imports the
+pure source instead when the source has changed since (with one warning naming the module),
+when there is no extension, or when OMNILAB_PURE=1 asks for the reference. No C compiler, no
+mypyc: the build says so and the pure modules run, with the same results (tests/test_kernels.py
+holds the two to the same bytes).
 
 A compiled class is a native class: interpreted code cannot subclass it, nor replace a method on
-an instance (wrap it instead). Code that must do either runs with OMNILAB_PURE=1.
+an instance, nor put a wrapper where a compiled attribute is typed with it (count or observe
+through the object's own fields instead); it has no __dict__ (`dataclasses.asdict`, not
+`vars()`), a module function assigned in a compiled class body does not bind as a method (write
+the method), and a compiled function checks its arguments' declared types. Code that must do
+otherwise runs with OMNILAB_PURE=1.
 A compiled frozen dataclass keeps the __init__ that `dataclass` generates, interpreted, ~20 times
 the cost of a compiled one: the records made every millisecond (`Pose2D`, `Twist`,
-`DriveCommand`, `DriveState`) write theirs out with `object.__setattr__`, still frozen, equal
-and hashed as dataclasses; `RECORDS` lists them and a test holds each __init__ to its fields.
+`DriveCommand`, `DriveState`, `Tick`) write theirs out with `object.__setattr__`, still frozen,
+equal and hashed as dataclasses; `RECORDS` lists them and a test holds each __init__ to its fields.
 """
 
 from __future__ import annotations
