@@ -9,10 +9,11 @@ square 1.45-1.6 times faster), and the code that runs it every tick (the schedul
 endpoint, the hosts' tasks, the virtual run's loop), whose calls between objects were then most
 of a tick (1.2-1.5 times faster again).
 
-A compiled module is used only while it is what its source says: the build writes the SHA-256
+A compiled module is used only while it, and every other, is what its source says (all or none:
+they are compiled against each other's native classes): the build writes the SHA-256
 of each source it compiled to `MANIFEST`, and `KernelGuard` (a meta-path finder that `omnilab`,
 `link`, `ipc1_control`, `sim`, `ipc2_sonar` and `omnilab_app` install on import) imports the
-pure source instead when the source has changed since (with one warning naming the module),
+pure sources instead when a source has changed since (with one warning naming it),
 when there is no extension, or when OMNILAB_PURE=1 asks for the reference. No C compiler, no
 mypyc: the build says so and the pure modules run, with the same results (tests/test_kernels.py
 holds the two to the same bytes).
@@ -144,7 +145,7 @@ class KernelGuard(importlib.abc.MetaPathFinder):
     """Imports the pure source of a module in `MODULES` unless its extension is current."""
 
     def __init__(self) -> None:
-        self._warned: set[str] = set()
+        self._warned = False
         self._status: dict[str, str] | None = None
 
     def find_spec(
@@ -157,15 +158,19 @@ class KernelGuard(importlib.abc.MetaPathFinder):
             return None
         if self._status is None:
             self._status = status()
-        state = self._status.get(fullname, "pure")
-        if state == "compiled":
+        # All or none: the kernels are compiled against each other (a compiled module reaches
+        # into another's native classes directly), so one that runs pure beside a compiled one
+        # that uses it crashes the interpreter. One stale or missing extension: every kernel pure.
+        if all(v == "compiled" for v in self._status.values()):
             return None  # the normal path finder: extensions come before sources
         source = source_path(fullname)
-        if state == "stale" and fullname not in self._warned:
-            self._warned.add(fullname)
+        stale = [name for name, v in self._status.items() if v == "stale"]
+        if stale and not self._warned:
+            self._warned = True  # once: the first kernel imported says it for all
             warnings.warn(
-                f"{fullname}: its compiled kernel was built from another version of {source}; "
-                "running the pure source (`make kernels` builds it again)",
+                f"{', '.join(stale)}: compiled from another version of the source; every kernel "
+                "runs its pure source, as they are compiled together (`make kernels` builds "
+                "them again)",
                 RuntimeWarning,
                 stacklevel=2,
             )

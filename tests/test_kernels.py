@@ -111,7 +111,7 @@ def test_the_guard_uses_an_extension_only_while_it_matches_its_source(
     source.write_text("WHERE = 'edited'\n")
     assert kernels.status() == {"kpkg.hot": "stale"}
     guard = kernels.KernelGuard()
-    with pytest.warns(RuntimeWarning, match=r"kpkg\.hot: its compiled kernel was built from"):
+    with pytest.warns(RuntimeWarning, match=r"kpkg\.hot: compiled from another version"):
         spec = guard.find_spec("kpkg.hot", [str(source.parent)])
     assert spec is not None and spec.origin == str(source)
     with warnings.catch_warnings():
@@ -124,6 +124,37 @@ def test_the_guard_uses_an_extension_only_while_it_matches_its_source(
     assert spec is not None and spec.origin == str(source)
     # Modules the guard does not know are left to the path finders.
     assert kernels.KernelGuard().find_spec("kpkg.cold", [str(source.parent)]) is None
+
+
+def test_one_stale_kernel_makes_every_kernel_run_its_pure_source(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Compiled modules use each other's native classes directly: a compiled module beside the
+    # pure source of one it was compiled with reads that module's objects as if they were its
+    # own layout and crashes the interpreter (a segfault, seen with ipc1_control.bases edited
+    # under a compiled executive). So the guard runs all pure, or none.
+    source = _tree(tmp_path, monkeypatch)
+    other = source.with_name("other.py")
+    other.write_text("WHERE = 'source'\n")
+    monkeypatch.setattr(kernels, "MODULES", ("kpkg.hot", "kpkg.other"))
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    for path in (source, other):
+        path.with_suffix(suffix).write_bytes(b"")  # never loaded here
+    digests = {"kpkg.hot": kernels._digest(source), "kpkg.other": kernels._digest(other)}
+    kernels.MANIFEST.write_text(json.dumps(digests))
+    both = kernels.KernelGuard()
+    assert both.find_spec("kpkg.hot", None) is None  # both current: the extensions
+    assert both.find_spec("kpkg.other", None) is None
+    other.write_text("WHERE = 'edited'\n")
+    assert kernels.status() == {"kpkg.hot": "compiled", "kpkg.other": "stale"}
+    guard = kernels.KernelGuard()
+    with pytest.warns(RuntimeWarning, match=r"kpkg\.other: compiled from another version"):
+        spec = guard.find_spec("kpkg.hot", None)
+    assert spec is not None and spec.origin == str(source)  # current, yet pure
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # said once, by the first kernel imported
+        spec = guard.find_spec("kpkg.other", None)
+    assert spec is not None and spec.origin == str(other)
 
 
 def test_the_makefile_rebuilds_the_kernels_when_any_of_their_sources_changes() -> None:
