@@ -52,12 +52,25 @@ class WorldUnreachable(OmnilabError):
 
 class ZenohPinger:
     """Fires a group as one `sonar/ping` query; the reply callback only stores bytes. The
-    query goes through a querier declared once, not `session.get` with its key each time."""
+    query goes through a querier declared once, not `session.get` with its key each time.
 
-    def __init__(self, session: zenoh.Session, keys: Keys, timeout_s: float):
+    `post` (the scheduler's offload) sends the query off the tick thread: `get` takes Zenoh's
+    locks, which its own threads of normal priority hold too, so the real-time tick could wait
+    behind one of them preempted (the sonar task was the longest task in most of IPC-2's
+    overrunning ticks). The tick only notes which ping it awaits; the query leaves within the
+    worker's wake, well inside the listening window."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        timeout_s: float,
+        post: Callable[[Callable[[], None]], None] | None = None,
+    ):
         self._querier = session.declare_querier(
             keys.sonar_ping, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE
         )
+        self._post = post
         self._lock = threading.Lock()
         self._awaited: int | None = None
         self._payloads: list[bytes] = []
@@ -82,16 +95,24 @@ class ZenohPinger:
                 else:
                     self._payloads.append(data)
 
-        try:
-            self._querier.get(
-                # Run on Zenoh's thread (it only stores bytes): a plain function would be
-                # `indirect`, each get starting a Python thread of its own, which the tick
-                # thread then waited for at every ping (Thread.start; py-spy, 34 a second).
-                zenoh.handlers.Callback(on_reply, indirect=False),
-                payload=encode_ping_request(sensors),
-            )
-        except zenoh.ZError:
-            self.send_errors += 1
+        payload = encode_ping_request(sensors)
+
+        def send() -> None:
+            try:
+                self._querier.get(
+                    # Run on Zenoh's thread (it only stores bytes): a plain function would be
+                    # `indirect`, each get starting a Python thread of its own, which the tick
+                    # thread then waited for at every ping (Thread.start; py-spy, 34 a second).
+                    zenoh.handlers.Callback(on_reply, indirect=False),
+                    payload=payload,
+                )
+            except zenoh.ZError:
+                self.send_errors += 1
+
+        if self._post is None:
+            send()
+        else:
+            self._post(send)
 
     def undeclare(self) -> None:
         self._querier.undeclare()
@@ -193,7 +214,12 @@ def run_ipc2(
             sched.stop()
         wire = ZenohWire(session, keys, "ipc2")  # declares the liveliness token alive/ipc2
         closers.append(wire)
-        pinger = ZenohPinger(session, keys, timeout_s=max(0.05, 2 * robot.sonar.listen_window_s))
+        pinger = ZenohPinger(
+            session,
+            keys,
+            timeout_s=max(0.05, 2 * robot.sonar.listen_window_s),
+            post=lambda send: sched.offload.post("ping", send),
+        )
         closers.append(pinger)
         core, endpoint = build_ipc2(robot, sched, clock, wire, pinger, scan_mode=scan_mode)
         link = LinkControl(session, keys, endpoint)
