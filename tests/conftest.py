@@ -41,8 +41,11 @@ def net_robot(net_overrides: list[str]) -> Robot:
 
 @pytest.fixture
 def processes(tmp_path: Path) -> Iterator[ProcessGroup]:
-    """Start omnilab processes; all are stopped when the test ends, pass or fail."""
-    group = ProcessGroup(tmp_path / "logs")
+    """Start omnilab processes; all are stopped when the test ends, pass or fail, and die with
+    the test run if it is killed (a timeout's SIGKILL, a second Ctrl-C: no `finally` runs then;
+    three hosts of a suite stopped that way were once found still running 90 minutes later,
+    beside every benchmark since). The tests start them from pytest's main thread."""
+    group = ProcessGroup(tmp_path / "logs", die_with_parent=True)
     try:
         yield group
     finally:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import re
 import signal
+import subprocess
 import sys
 import time
 
@@ -64,6 +65,46 @@ def test_logs_are_captured_per_child(tmp_path):
         child = group.start("echo", [sys.executable, "-c", "print('hello from child')"])
         child.popen.wait(timeout=10)
     assert "hello from child" in child.tail()
+
+
+def _zombie_or_gone(pid: int) -> bool:
+    """Gone, or a zombie that nobody has reaped yet (its parent, killed, never waits)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+@pytest.mark.timeout(60)
+def test_the_suites_processes_die_with_a_killed_test_run(processes, tmp_path):
+    # The fixture's group arms PR_SET_PDEATHSIG, as `omnilab run`'s does. An owner process
+    # that starts a child through such a group and is then SIGKILLed (nothing of it runs
+    # after) must take the child with it.
+    assert processes.die_with_parent
+    owner_code = (
+        "import sys, time\n"
+        "from omnilab_app.launcher import ProcessGroup\n"
+        f"group = ProcessGroup({str(tmp_path / 'owner')!r}, die_with_parent=True)\n"
+        "child = group.start('sleeper', [sys.executable, '-c', 'import time; time.sleep(60)'])\n"
+        "print(child.popen.pid, flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    owner = subprocess.Popen([sys.executable, "-c", owner_code], stdout=subprocess.PIPE, text=True)
+    child_pid = None
+    try:
+        assert owner.stdout is not None
+        child_pid = int(owner.stdout.readline())
+        assert not _zombie_or_gone(child_pid)
+        owner.kill()
+        owner.wait(timeout=10)
+        assert wait_for(lambda: _zombie_or_gone(child_pid), 10.0)
+    finally:
+        if owner.poll() is None:
+            owner.kill()
+            owner.wait(timeout=10)
+        if child_pid is not None and not _zombie_or_gone(child_pid):
+            os.kill(child_pid, signal.SIGKILL)
 
 
 def test_free_ports_are_loopback_and_not_the_defaults():
