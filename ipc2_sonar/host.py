@@ -54,7 +54,7 @@ class ZenohPinger:
     """Fires a group as one `sonar/ping` query; the reply callback only stores bytes. The
     query goes through a querier declared once, not `session.get` with its key each time.
 
-    `post` (the scheduler's offload) sends the query off the tick thread: `get` takes Zenoh's
+    `post` (the scheduler's offload) sends each query off the tick thread: `get` takes Zenoh's
     locks, which its own threads of normal priority hold too, so the real-time tick could wait
     behind one of them preempted (the sonar task was the longest task in most of IPC-2's
     overrunning ticks). The tick only notes which ping it awaits; the query leaves within the
@@ -65,7 +65,7 @@ class ZenohPinger:
         session: zenoh.Session,
         keys: Keys,
         timeout_s: float,
-        post: Callable[[Callable[[], None]], None] | None = None,
+        post: Callable[[Callable[[], None]], None],
     ):
         self._querier = session.declare_querier(
             keys.sonar_ping, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE
@@ -109,10 +109,7 @@ class ZenohPinger:
             except zenoh.ZError:
                 self.send_errors += 1
 
-        if self._post is None:
-            send()
-        else:
-            self._post(send)
+        self._post(send)
 
     def undeclare(self) -> None:
         self._querier.undeclare()
