@@ -186,7 +186,7 @@ class ServoLoop:
         # One tick of lag forgiven after this many ticks behind: the clocks' rates differ.
         self._forgive_every = max(1, round(1.0 / clock_rate_tolerance))
         self._behind_ticks = 0  # ticks behind since the last forgiven one (or since lag 0)
-        self.lag_forgiven = 0  # ticks of lag forgiven so (CLOCK_RATE_TOLERANCE)
+        self.lag_forgiven = 0  # ticks of lag forgiven so far (CLOCK_RATE_TOLERANCE)
         self._previous: tuple[float, ...] | None = None  # wheel angles at the previous tick
         self._step: tuple[float, ...] = self._zeros  # target increment per tick of the period
         self._step_speed: tuple[float, ...] = self._zeros  # the same per second [rad/s]
