@@ -5,6 +5,10 @@ sleep costs the work after it.
   SCHED_FIFO as the hosts ask for, one task that only notes the time, 1 kHz, quiet and beside
   one CPU-bound process. No host's tick starts earlier than this, so a host's p99 is judged
   next to this p99, and the issue's 100 us target next to it too.
+- **Sparse wake** (`sparse_wake`): the same scheduler built sparse, as IPC-2's, its one task due
+  every 4 ms, at IPC-2's priority, with the wall clock's pre-wake off and at
+  `SPARSE_PREWAKE_S` (alternated). A vCPU that sleeps for milliseconds wakes later than one
+  woken every millisecond; ending the long wait 200 us early and sleeping the rest is the cure.
 - **Cold work** (`cold`): one piece of a host's real work, IPC-1's 5 Hz report (snapshot,
   `to_dict`, JSON) of a warmed-up virtual run, timed in CPU time (`time.thread_time`) back to
   back and after sleeping 1, 5, 30 and 200 ms. A sleeping vCPU of a VM halts (with the
@@ -41,7 +45,14 @@ import numpy as np
 
 from bench import bench_main, busy_processes, percentiles
 from bench.system import figure
-from omnilab.runtime import OTHER_THREADS_NICE, Scheduler, Tick, WallClock, enter_realtime
+from omnilab.runtime import (
+    OTHER_THREADS_NICE,
+    SPARSE_PREWAKE_S,
+    Scheduler,
+    Tick,
+    WallClock,
+    enter_realtime,
+)
 
 TICK_S = 0.001
 PRIORITY = 50  # the servo's and the world's (ipc1_control.host, sim.process)
@@ -49,6 +60,8 @@ PRIORITY = 50  # the servo's and the world's (ipc1_control.host, sim.process)
 # what is left when three hosts' ticks of equal priority (FIFO: none preempts another) and their
 # catch-ups hold both cores. It takes ~10 us a tick from whichever host it lands beside.
 PROBE_PRIORITY = 60
+IPC2_PRIORITY = 40  # ipc2_sonar.host's tick thread, a sparse schedule
+SPARSE_EVERY = 4  # [ticks] about how often IPC-2 has work (some 250 ticks a second)
 COLD_GAPS_S = (0.0, 0.001, 0.005, 0.03, 0.2)
 
 
@@ -78,6 +91,40 @@ def empty_tick(duration_s: float, priority: int = PRIORITY) -> dict[str, Any]:
         "overruns": s.overruns,
         "overrun_rate": s.overruns / max(1, s.ticks + s.skipped_ticks),
         "over_2ms_rate": float(np.mean(a > 2000.0)) if len(a) else 0.0,
+    }
+
+
+def sparse_wake(
+    duration_s: float, every_ticks: int, prewake_s: float, priority: int = IPC2_PRIORITY
+) -> dict[str, Any]:
+    """Lateness of a sparse scheduler, as IPC-2 runs, whose one task is due every `every_ticks`
+    ticks and only notes when it ran [us], with the wall clock's pre-wake set to `prewake_s`;
+    and the tick thread's CPU [core]."""
+    sched = Scheduler(WallClock(prewake_s=prewake_s), TICK_S, sparse=True)
+    n = round(duration_s / TICK_S / every_ticks) + 1
+    late = np.zeros(n)
+    ran = [0]
+    due = [0.0]
+    now = time.monotonic
+
+    def note(tick: Tick) -> None:
+        i = ran[0]
+        if i < n:
+            late[i] = now() - tick.t
+            ran[0] = i + 1
+        due[0] = tick.t + every_ticks * TICK_S
+
+    sched.add_periodic("note", TICK_S, note, priority=0, next_due=lambda: due[0])
+    cpu0 = time.thread_time()
+    sched.run(duration_s=duration_s, realtime_priority=priority)
+    cpu = time.thread_time() - cpu0
+    a = late[: ran[0]] * 1e6
+    return {
+        "every_ticks": every_ticks,
+        "prewake_us": prewake_s * 1e6,
+        "ticks": sched.stats.ticks,
+        "late_us": percentiles(a, (50, 99, 99.9)),
+        "thread_cores": cpu / duration_s,
     }
 
 
@@ -208,6 +255,11 @@ def run(quick: bool = False) -> dict[str, Any]:
     with busy_processes(1):
         time.sleep(0.5)  # the neighbour at full speed first
         busy = empty_tick(window_s)
+    sparse: dict[str, list[dict[str, Any]]] = {}
+    for _round in range(2 if quick else 3):  # alternated, as above
+        for prewake_s in (0.0, SPARSE_PREWAKE_S):
+            key = f"prewake_{prewake_s * 1e6:.0f}us"
+            sparse.setdefault(key, []).append(sparse_wake(window_s / 2, SPARSE_EVERY, prewake_s))
     cold = cold_work(20 if quick else 100)
     holder: dict[str, Any] = {}
     with busy_processes(2):
@@ -232,6 +284,12 @@ def run(quick: bool = False) -> dict[str, Any]:
             0.001,
             "the hosts' 1 tick in 1000",
         ),
+        **{
+            f"sparse wake every {SPARSE_EVERY} ms, {key.replace('_', ' ')}, p99": figure(
+                max(r["late_us"]["p99"] for r in runs), "us", 100.0, "worst round; hosts' 100 us"
+            )
+            for key, runs in sparse.items()
+        },
         "report cold/warm (200 ms)": figure(
             cold["cold_factor_200ms"], "x", None, "warm loops underrate rare work by this"
         ),
@@ -241,6 +299,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         "idle": idle_settings(),
         "quiet": quiet,
         "one_busy": busy,
+        "sparse_wake": sparse,
         "cold": cold,
         "gil_holder": holder,
         "figures": figures,

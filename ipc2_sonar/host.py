@@ -24,7 +24,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from types import FrameType
 from typing import IO, Any
 
@@ -230,9 +230,12 @@ def run_ipc2(
             counters = sched.stats.counters()
             sched.offload.post("status", lambda: send_status(data, counters))
 
-        def send_status(data: dict[str, Any], counters: dict[str, Any]) -> None:
+        def send_status(data: dict[str, Any], counters: dict[str, Any]) -> Iterator[None]:
+            # In stages, each in a gap between ticks (omnilab.runtime.Offload).
             with_scheduler(data, counters)
+            yield
             link.send(data["link"])
+            yield
             status_pub.put(json.dumps(data).encode())
 
         def core_status(t: float) -> dict[str, Any]:

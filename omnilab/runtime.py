@@ -21,7 +21,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -40,8 +40,21 @@ class Clock(Protocol):
         ...
 
     def wait_until(self, deadline: float, alarm: threading.Event) -> bool:
-        """Sleep until `deadline` or until `alarm` is set, whichever first; True if the alarm."""
+        """Sleep until `deadline` (or a little before it: the caller's `sleep_until` takes it
+        the rest of the way) or until `alarm` is set, whichever first; True if the alarm."""
         ...
+
+
+# A sparse schedule's long waits end this long before the deadline, and a short nanosleep takes
+# the tick to it. On this machine's VM a thread that sleeps for milliseconds wakes late: IPC-2's
+# sparse scheduler, its one task due every 4 ms (`python -m bench.floor`, `sparse_wake`, 6 s
+# windows alternated on a quiet machine), woke p50 120-125 us, p99 210-265 us late; waking
+# 100 us early, p50 32-44 and p99 120-180 us (what is left of the wait's own Python path from
+# cold caches can outlast 100 us); 200 us early, p50 40-43 and p99 70-96 us; 300, p99 86-106.
+# The second wake costs next to nothing (the thread's CPU 0.021-0.035 core either way). A dense
+# 1 kHz tick gains too little to pay for one more wake per tick (a bare loop: p99 127-130 ->
+# 76-124 us, its CPU 0.034 -> 0.06 core), so only the sparse wait uses it.
+SPARSE_PREWAKE_S = 200e-6
 
 
 class WallClock:
@@ -54,8 +67,9 @@ class WallClock:
     and the user's own code cannot spare.
     """
 
-    def __init__(self, spin_s: float = 0.0):
+    def __init__(self, spin_s: float = 0.0, prewake_s: float = SPARSE_PREWAKE_S):
         self.spin_s = max(0.0, spin_s)
+        self.prewake_s = max(0.0, prewake_s)
 
     def now(self) -> float:
         return time.monotonic()
@@ -68,7 +82,9 @@ class WallClock:
             pass
 
     def wait_until(self, deadline: float, alarm: threading.Event) -> bool:
-        remaining = deadline - time.monotonic()
+        """Wait for `alarm` until `prewake_s` before `deadline`; the scheduler's `sleep_until`
+        sleeps the rest (`SPARSE_PREWAKE_S`: a vCPU halted for milliseconds wakes late)."""
+        remaining = deadline - self.prewake_s - time.monotonic()
         return remaining > 0 and alarm.wait(remaining)
 
 
@@ -159,6 +175,20 @@ class _Task:
     last_tick: int = -1  # that tick's index
 
 
+# Posted work runs in the tick thread's sleep, not across its wake: in one process the worker
+# and the tick share the GIL, and a report's encoding on the worker (p50 0.9-1.0 ms from cold
+# caches in IPC-1: the scheduler's summary 354 us, to_dict 124, JSON 341, the put 27) held it
+# when the next tick woke, in 109 of IPC-1's 332 ticks that started more than 150 us late (of
+# 29,000 in 30 s, idle) and 37 of IPC-2's 115 (its status, p50 0.7 ms). So a worker begins a
+# stage of its work only while the tick thread sleeps with its next wake at least
+# `OFFLOAD_GAP_S` away, and otherwise looks again `OFFLOAD_RETRY_S` after that wake; a stage
+# that finds no such gap within `OFFLOAD_MAX_DEFER_S` runs anyway. Work that is a generator
+# yields between its stages (IPC-1's report: summary, dict, JSON and put).
+OFFLOAD_GAP_S = 500e-6  # a report's stage takes 100-600 us from cold caches
+OFFLOAD_RETRY_S = 250e-6  # past the wake, the tick's own work (IPC-1's p50 ~100-200 us)
+OFFLOAD_MAX_DEFER_S = 0.02
+
+
 class Offload:
     """Work a task hands out of its tick, run in order on one worker thread of normal priority.
 
@@ -171,6 +201,10 @@ class Offload:
     few ticks later. Until `start` (a virtual run, a test stepping the scheduler) `post` runs
     the work at once, in the tick, so a virtual run's bytes do not depend on a thread. The
     queue is bounded: a report that finds it full is dropped and counted, never waited for.
+
+    The worker begins each stage of posted work only in a gap of the tick thread's sleep
+    (`next_wake_s`, which the scheduler keeps: when it next wakes, -inf while a tick runs, inf
+    while none is scheduled); work that returns a generator is run a stage per `next()`.
     """
 
     def __init__(
@@ -189,13 +223,20 @@ class Offload:
         self.task = _Task(name="offload", fn=lambda _tick: None, priority=0)  # its counters
         self.dropped = 0
         self.abandoned = 0  # posts a worker that would not stop in time never ran
+        # When the tick thread next wakes on `now`'s clock [s]; written by the scheduler only.
+        self.next_wake_s = math.inf
+        self.now: Callable[[], float] = time.monotonic
+        self.sleep: Callable[[float], None] = time.sleep
+        self.deferred = 0  # times a stage waited for a gap
+        self.forced = 0  # stages that found no gap within OFFLOAD_MAX_DEFER_S and ran anyway
 
     @property
     def threaded(self) -> bool:
         return self._worker is not None
 
-    def post(self, name: str, work: Callable[[], None]) -> None:
-        """Run `work()` off the tick (at once before `start`); `name` says whose it is."""
+    def post(self, name: str, work: Callable[[], object]) -> None:
+        """Run `work()` off the tick (at once before `start`); `name` says whose it is. Work
+        that returns a generator is run to its end, in the gaps between ticks once started."""
         worker = self._worker
         if worker is None:
             self._run(name, work)
@@ -205,11 +246,20 @@ class Offload:
             worker.queue.append((name, work))
             worker.ring.set()
 
-    def _run(self, name: str, work: Callable[[], None]) -> None:
-        task = self.task
-        started = self._timer()
+    def _run(self, name: str, work: Callable[[], object], *, in_gaps: bool = False) -> None:
+        task, timer = self.task, self._timer
+        if in_gaps:
+            self._await_gap()
+        started = timer()
+        spent = 0.0  # the stages' own time, not the waits between them
         try:
-            work()
+            stages = work()
+            if isinstance(stages, Iterator):  # a generator (compiled ones are no GeneratorType)
+                for _stage in stages:
+                    if in_gaps:
+                        spent += timer() - started
+                        self._await_gap()
+                        started = timer()
         except Exception as exc:  # a report that fails must not take its host down
             task.errors += 1
             if self._stats is not None:
@@ -218,9 +268,31 @@ class Offload:
                 with contextlib.suppress(Exception):  # nor its error's report
                     self.on_error(name, exc)
         task.runs += 1
-        spent = self._timer() - started
+        spent += timer() - started
         if spent > task.worst_s:
             task.worst_s = spent
+
+    def _await_gap(self) -> None:
+        """Return once the tick thread sleeps with its next wake `OFFLOAD_GAP_S` or more away,
+        or after `OFFLOAD_MAX_DEFER_S` without such a gap."""
+        now, sleep = self.now, self.sleep
+        t = now()
+        give_up = t + OFFLOAD_MAX_DEFER_S
+        waited = False
+        while True:
+            left = self.next_wake_s - t
+            if left >= OFFLOAD_GAP_S:
+                break
+            if t >= give_up:
+                self.forced += 1
+                break
+            waited = True
+            # Past the coming wake and the tick's own work; while a tick runs (left -inf),
+            # the same short look again.
+            sleep(max(0.0, min(left, OFFLOAD_GAP_S)) + OFFLOAD_RETRY_S)
+            t = now()
+        if waited:
+            self.deferred += 1
 
     def _serve(self, worker: _OffloadWorker) -> None:
         queue, ring = worker.queue, worker.ring
@@ -232,7 +304,7 @@ class Offload:
                     name, work = queue.popleft()
                 except IndexError:  # abandoned by `stop` meanwhile
                     break
-                self._run(name, work)
+                self._run(name, work, in_gaps=True)
             if worker.closing:
                 return
 
@@ -268,7 +340,7 @@ class Offload:
 class _OffloadWorker:
     """One worker's queue and flags: a later `start` never revives an older worker."""
 
-    queue: collections.deque[tuple[str, Callable[[], None]]] = field(
+    queue: collections.deque[tuple[str, Callable[[], object]]] = field(
         default_factory=collections.deque
     )
     ring: threading.Event = field(default_factory=threading.Event)
@@ -495,6 +567,7 @@ class Scheduler:
         self._stop_asked = False
         self._run_thread: int | None = None  # threading.get_ident() of the thread in run()
         self._last_done = -math.inf  # when the last tick's tasks ended (overrun blame)
+        self._mark_gaps = False  # keep `offload.next_wake_s` (a threaded run on a WallClock)
         self.offload = Offload(
             on_error=on_error, timer=timer, stats=self.stats
         )  # run(offload_thread=)
@@ -558,6 +631,8 @@ class Scheduler:
         if "offload" in out:
             out["offload"]["dropped"] = self.offload.dropped
             out["offload"]["abandoned"] = self.offload.abandoned
+            out["offload"]["deferred"] = self.offload.deferred
+            out["offload"]["forced"] = self.offload.forced
         return out
 
     # -- running ------------------------------------------------------------------------------
@@ -652,6 +727,8 @@ class Scheduler:
         target = self._next_index(index)
         if limit is not None:
             target = min(target, limit)
+        if self._mark_gaps:
+            self.offload.next_wake_s = self.deadline(target)
         if not clock.wait_until(self.deadline(target), waker):
             return target
         # An interrupt came first: serve it at the next tick of the grid, as a dense schedule.
@@ -671,7 +748,12 @@ class Scheduler:
                 self._tick = before
                 return
         deadline = self.deadline(index)
+        mark_gaps = self._mark_gaps
+        if mark_gaps:
+            self.offload.next_wake_s = deadline
         clock.sleep_until(deadline)
+        if mark_gaps:
+            self.offload.next_wake_s = -math.inf  # the tick runs: no gap for the worker
         woke = clock.now()
         lateness = woke - deadline if woke > deadline else 0.0
         self._run_tick(index, deadline)
@@ -714,6 +796,9 @@ class Scheduler:
         try:
             if offload_thread:
                 self.offload.start()
+                # The worker keeps to the gaps between ticks on the wall clock it shares.
+                self._mark_gaps = isinstance(self.clock, WallClock)
+                self.offload.now = self.clock.now
             if realtime_priority is not None:
                 freeze_heap()
                 self.stats.gc = GC_WATCH
@@ -734,6 +819,8 @@ class Scheduler:
         finally:
             if restore is not None:
                 restore()
+            self._mark_gaps = False
+            self.offload.next_wake_s = math.inf  # no tick to keep clear of any more
             self.offload.stop()
 
     def stop(self) -> None:

@@ -24,7 +24,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from types import FrameType
 from typing import Any, Protocol
@@ -380,6 +380,17 @@ def build_world(robot: Robot, world: World, sched: Scheduler, drive: WorldDriveP
     return core
 
 
+def status_stages(
+    sched: Scheduler, ticks: dict[str, Any], data: dict[str, Any], put: Callable[[str], object]
+) -> Iterator[None]:
+    """The world's status off the tick, in two stages that each fit a gap between ticks
+    (omnilab.runtime.Offload): the scheduler's percentiles, then the JSON and the put. (A
+    generator at module level: compiled, one nested in `run_world` failed at every call.)"""
+    data["scheduler"] = sched.stats.summary(ticks)
+    yield
+    put(json.dumps(data))
+
+
 def run_world(
     robot: Robot,
     world: World,
@@ -465,17 +476,11 @@ def run_world(
             t_s, counters = core.plant.t, asdict(core.counters)
             ticks = sched.stats.counters()  # this tick's counts: they agree with each other
 
-            def send() -> None:  # off the tick: the scheduler's percentiles and the JSON
-                data = {
-                    "t": t_s,
-                    "scheduler": sched.stats.summary(ticks),
-                    "counters": counters,
-                    "drive_bus": drive.name,
-                    "drive_torn_reads": drive.torn_reads,
-                }
-                status_pub.put(json.dumps(data))
-
-            sched.offload.post("sim-status", send)
+            data = {"t": t_s, "counters": counters, "drive_bus": drive.name}
+            data["drive_torn_reads"] = drive.torn_reads
+            sched.offload.post(
+                "sim-status", lambda: status_stages(sched, ticks, data, status_pub.put)
+            )
 
         def status(_tick: Tick) -> None:
             s = sched.stats.summary()

@@ -7,6 +7,7 @@ import math
 import resource
 import threading
 import time
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -14,7 +15,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from omnilab.runtime import Scheduler, Tick, VirtualClock, WallClock, linear_percentiles
+from omnilab.runtime import (
+    OFFLOAD_GAP_S,
+    OFFLOAD_MAX_DEFER_S,
+    OFFLOAD_RETRY_S,
+    Offload,
+    Scheduler,
+    Tick,
+    VirtualClock,
+    WallClock,
+    linear_percentiles,
+)
 
 
 def test_tasks_run_in_priority_order_at_their_periods():
@@ -247,6 +258,120 @@ def test_offload_stop_leaves_a_stuck_worker_and_never_runs_its_queue_beside_it()
     gate.set()
 
 
+class TickModel:
+    """A 1 kHz tick thread as the worker sees it: each tick runs `busy_s` from its deadline,
+    then sleeps; `sleep` moves a fake clock on and keeps `offload.next_wake_s` as the
+    scheduler would (-inf while a tick runs, else the next deadline)."""
+
+    def __init__(self, offload: Offload, t_s: float, busy_s: float = 150e-6):
+        self.offload, self.t, self.busy_s = offload, t_s, busy_s
+        self.sleeps: list[float] = []
+        offload.now = lambda: self.t
+        offload.sleep = self.sleep
+        self._mark()
+
+    def sleep(self, dt: float) -> None:
+        self.sleeps.append(dt)
+        self.t += dt
+        self._mark()
+
+    def _mark(self) -> None:
+        into = self.t % 0.001
+        self.offload.next_wake_s = -math.inf if into < self.busy_s else self.t - into + 0.001
+
+
+def test_offload_stage_begins_only_in_a_gap_of_the_ticks_sleep() -> None:
+    """A stage starts only while the tick thread sleeps with its next wake OFFLOAD_GAP_S
+    (500 us) or more away: in the worker's GIL the tick would wait for the stage."""
+    offload = Offload()
+    model = TickModel(offload, t_s=0.0001)  # posted inside tick 0 (it runs 0-150 us)
+    offload._await_gap()
+    # The tick runs: look again in OFFLOAD_RETRY_S (250 us); at 350 us the next wake (1 ms)
+    # is 650 us away: the stage begins then.
+    assert model.sleeps == [pytest.approx(OFFLOAD_RETRY_S)]
+    assert model.t == pytest.approx(0.00035)
+    model.t, model.sleeps = 0.0006, []
+    model._mark()
+    offload._await_gap()
+    # At 600 us the wake is 400 us away: sleep past it (400 + 250 us, to 1.25 ms, tick 1 ended
+    # at 1.15 ms) and begin with 750 us to the next wake.
+    assert model.sleeps == [pytest.approx(0.0004 + OFFLOAD_RETRY_S)]
+    assert model.t == pytest.approx(0.00125)
+    assert offload.deferred == 2 and offload.forced == 0
+    model.t, model.sleeps = 0.0002, []  # a gap at once: no wait, not counted
+    model._mark()
+    offload._await_gap()
+    assert model.sleeps == [] and offload.deferred == 2
+
+
+def test_offload_stage_that_finds_no_gap_runs_after_the_longest_deferral() -> None:
+    offload = Offload()
+    model = TickModel(offload, t_s=0.0, busy_s=0.001)  # ticks that never sleep
+    offload._await_gap()
+    assert model.t >= OFFLOAD_MAX_DEFER_S
+    assert model.t < OFFLOAD_MAX_DEFER_S + OFFLOAD_RETRY_S + 1e-9  # one look past it at most
+    assert offload.forced == 1
+
+
+def test_offload_runs_a_generators_stages_each_in_a_gap_and_inline_all_at_once() -> None:
+    log: list[str] = []
+    model: TickModel | None = None
+    began: list[float] = []
+
+    def stage(name: str) -> None:
+        log.append(name)
+        if model is not None:
+            began.append(model.t)
+            model.t += 300e-6  # each stage takes 300 us
+
+    def report() -> Iterator[None]:
+        stage("summary")
+        yield
+        stage("dict")
+        yield
+        stage("json")
+
+    inline = Offload()
+    inline.post("report", report)  # before start (a virtual run): every stage now, in order
+    assert log == ["summary", "dict", "json"] and inline.task.runs == 1
+    log.clear()
+    offload = Offload()
+    model = TickModel(offload, t_s=0.0001)  # posted inside tick 0 (it runs 0-150 us)
+    offload._run("report", report, in_gaps=True)
+    assert log == ["summary", "dict", "json"] and offload.task.runs == 1
+    # 350 us: 650 to the wake, the summary (to 650 us); 350 us to the wake: past it, the dict at
+    # 1.25 ms (to 1.55), 450 to the wake: past it again, the JSON at 2.25 ms.
+    assert began == [pytest.approx(x) for x in (0.00035, 0.00125, 0.00225)]
+    assert all(0.001 - (t % 0.001) >= OFFLOAD_GAP_S for t in began)
+
+
+def test_scheduler_tells_its_worker_when_the_tick_thread_next_wakes() -> None:
+    sched = Scheduler(WallClock(), 0.001)
+    seen: list[float] = []
+    sched.add_periodic("look", 0.001, lambda t: seen.append(sched.offload.next_wake_s), priority=1)
+    wakes: list[tuple[float, float]] = []
+
+    def look_from_worker() -> None:
+        wakes.append((sched.offload.next_wake_s, time.monotonic()))  # on the worker
+
+    sched.add_periodic(
+        "post", 0.01, lambda t: sched.offload.post("look", look_from_worker), priority=2
+    )
+    sched.run(duration_s=0.1, offload_thread=True)
+    assert seen and all(w == -math.inf for w in seen)  # inside a tick: no gap
+    # Every post ran on the worker (each found its gap: the deciding itself is held to the
+    # gaps of a modelled tick above; a real machine may preempt the worker right after it).
+    assert len(wakes) == 10
+    assert sched.offload.next_wake_s == math.inf  # the run is over: nothing to keep clear of
+    virtual = Scheduler(VirtualClock(), 0.001)  # no worker: never marked
+    virtual.add_periodic(
+        "look", 0.001, lambda t: seen.append(virtual.offload.next_wake_s), priority=1
+    )
+    seen.clear()
+    virtual.run(duration_s=0.01)
+    assert seen == [math.inf] * 10
+
+
 def test_far_behind_schedule_resyncs_instead_of_bursting():
     clock = VirtualClock()
     sched = Scheduler(clock, 0.001, max_catchup_ticks=20)
@@ -354,6 +479,29 @@ def test_sparse_schedule_wakes_for_an_interrupt_at_the_next_tick():
     # here is generous for a loaded machine; the latency itself is a benchmark figure).
     assert served[0] - set_at[0] < 0.5
     assert sched.stats.ticks <= 3  # the tick of the interrupt (and the idle task's first)
+
+
+def test_sparse_wait_wakes_early_but_no_tick_runs_before_its_deadline():
+    """The wall clock ends a sparse wait `prewake_s` before the deadline (a vCPU halted for
+    milliseconds wakes late) and the scheduler sleeps the rest: a task still never starts before
+    its tick's time, and the wait itself never returns before deadline - prewake."""
+    clock = WallClock(prewake_s=0.002)  # 2 ms: far above any timer's early return
+    alarm = threading.Event()
+    deadline = time.monotonic() + 0.005
+    assert clock.wait_until(deadline, alarm) is False
+    assert time.monotonic() >= deadline - 0.002
+    sched = Scheduler(clock, 0.001, sparse=True)
+    due = {"t": -math.inf}
+    started: list[tuple[float, float]] = []  # (tick time, when the task ran)
+
+    def work(tick: Tick) -> None:
+        started.append((tick.t, time.monotonic()))
+        due["t"] = tick.t + 0.005  # every 5 ms: each wait is long enough to wake early from
+
+    sched.add_periodic("work", 0.001, work, priority=1, next_due=lambda: due["t"])
+    sched.run(duration_s=0.1)
+    assert len(started) >= 10
+    assert all(ran >= t for t, ran in started)
 
 
 def test_realtime_run_gives_the_policy_back():
