@@ -140,6 +140,19 @@ class CvKalman:
         self.rate_var = (k1 * p00 - p01) * k1 + (p11 - k1 * p01) + k1 * meas_var_m2 * k1
 
 
+def median_of(values: Sequence[float] | deque[float]) -> float:
+    """The median of a few floats, as `np.median` gives it (the middle one, or the mean of the
+    two middle ones, `(a + b) / 2` as numpy's mean of two computes it). np.median's first call
+    in a process imports numpy internals for ~11 ms, which it did inside IPC-2's sonar task
+    (an 18.7 ms tick at the first spike of a square), and costs ~120 us a call after that."""
+    ordered = sorted(values)
+    n = len(ordered)
+    if n == 0:
+        return math.nan  # np.median of nothing (which warns)
+    mid = n // 2
+    return ordered[mid] if n % 2 else (ordered[mid - 1] + ordered[mid]) / 2
+
+
 @functools.lru_cache(maxsize=64)
 def _process_noise(dt: float, var: float) -> np.ndarray:
     """filterpy's Q_discrete_white_noise(dim=2, dt, var), kept per (dt, var): a sensor's steps
@@ -281,7 +294,7 @@ class SonarTrack:
                     self.estimator.update(raw_m, p.measurement_std_m**2)
                     accepted = True
                 else:
-                    median = float(np.median(self._raw))
+                    median = median_of(self._raw)
                     if len(self._raw) >= 2 and abs(median - predicted) > gate:
                         self._start(raw_m, t)  # most recent echoes agree: the scene changed
                         self.stats.steps += 1

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import replace
 
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from ipc2_sonar.filter import CvKalman, FilterpyCv, SonarTrack
+from ipc2_sonar.filter import CvKalman, FilterpyCv, SonarTrack, median_of
 from omnilab.robot import SonarFilter
 
 DT_S = 0.120  # one full cycle of the default schedule on a 1 ms tick (4 groups x 30 ms)
@@ -269,3 +270,17 @@ def test_a_track_on_floats_reads_what_the_filterpy_track_reads() -> None:
     assert floats.stats == reference.stats
     assert floats.stats.spikes > 0 and floats.stats.steps > 0 and floats.stats.invalidations > 0
     assert {(True, False), (False, False)} <= seen
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(
+        st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False),
+        min_size=1,
+        max_size=9,
+    )
+)
+def test_the_step_vote_median_is_numpys_bit_for_bit(values: list[float]) -> None:
+    """The median that decides a real step (`median_of`, plain floats: np.median's first call
+    costs ~11 ms inside the tick) equals np.median exactly, windows odd and even."""
+    assert median_of(deque(values)) == float(np.median(values))
