@@ -65,23 +65,30 @@ SPARSE_EVERY = 4  # [ticks] about how often IPC-2 has work (some 250 ticks a sec
 COLD_GAPS_S = (0.0, 0.001, 0.005, 0.03, 0.2)
 
 
+class LatenessNotes:
+    """A task that notes how late each tick it runs in started, for the first `n` ticks."""
+
+    def __init__(self, n: int):
+        self._late_s = np.zeros(n)
+        self._ran = 0
+
+    def __call__(self, tick: Tick) -> None:
+        i = self._ran
+        if i < self._late_s.size:
+            self._late_s[i] = time.monotonic() - tick.t
+            self._ran = i + 1
+
+    def late_us(self) -> np.ndarray:
+        return self._late_s[: self._ran] * 1e6
+
+
 def empty_tick(duration_s: float, priority: int = PRIORITY) -> dict[str, Any]:
     """Lateness of a 1 kHz scheduler whose one task does nothing but note when it ran [us]."""
     sched = Scheduler(WallClock(), TICK_S)
-    n = round(duration_s / TICK_S)
-    late = np.zeros(n)
-    ran = [0]
-    now = time.monotonic
-
-    def note(tick: Tick) -> None:
-        i = ran[0]
-        if i < n:
-            late[i] = now() - tick.t
-            ran[0] = i + 1
-
-    sched.add_periodic("note", TICK_S, note, priority=0)
+    notes = LatenessNotes(round(duration_s / TICK_S))
+    sched.add_periodic("note", TICK_S, notes, priority=0)
     sched.run(duration_s=duration_s, realtime_priority=priority)
-    a = late[: ran[0]] * 1e6
+    a = notes.late_us()
     s = sched.stats
     return {
         "realtime": s.realtime,
@@ -101,24 +108,18 @@ def sparse_wake(
     ticks and only notes when it ran [us], with the wall clock's pre-wake set to `prewake_s`;
     and the tick thread's CPU [core]."""
     sched = Scheduler(WallClock(prewake_s=prewake_s), TICK_S, sparse=True)
-    n = round(duration_s / TICK_S / every_ticks) + 1
-    late = np.zeros(n)
-    ran = [0]
+    notes = LatenessNotes(round(duration_s / TICK_S / every_ticks) + 1)
     due = [0.0]
-    now = time.monotonic
 
     def note(tick: Tick) -> None:
-        i = ran[0]
-        if i < n:
-            late[i] = now() - tick.t
-            ran[0] = i + 1
+        notes(tick)
         due[0] = tick.t + every_ticks * TICK_S
 
     sched.add_periodic("note", TICK_S, note, priority=0, next_due=lambda: due[0])
     cpu0 = time.thread_time()
     sched.run(duration_s=duration_s, realtime_priority=priority)
     cpu = time.thread_time() - cpu0
-    a = late[: ran[0]] * 1e6
+    a = notes.late_us()
     return {
         "every_ticks": every_ticks,
         "prewake_us": prewake_s * 1e6,
