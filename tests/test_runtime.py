@@ -349,19 +349,19 @@ def test_scheduler_tells_its_worker_when_the_tick_thread_next_wakes() -> None:
     sched = Scheduler(WallClock(), 0.001)
     seen: list[float] = []
     sched.add_periodic("look", 0.001, lambda t: seen.append(sched.offload.next_wake_s), priority=1)
-    wakes: list[tuple[float, float]] = []
+    workers: list[int] = []  # the thread each post ran on
 
     def look_from_worker() -> None:
-        wakes.append((sched.offload.next_wake_s, time.monotonic()))  # on the worker
+        workers.append(threading.get_ident())
 
     sched.add_periodic(
         "post", 0.01, lambda t: sched.offload.post("look", look_from_worker), priority=2
     )
     sched.run(duration_s=0.1, offload_thread=True)
     assert seen and all(w == -math.inf for w in seen)  # inside a tick: no gap
-    # Every post ran on the worker (each found its gap: the deciding itself is held to the
-    # gaps of a modelled tick above; a real machine may preempt the worker right after it).
-    assert len(wakes) == 10
+    # Every post ran, on the worker, not the tick thread (each in its gap: the deciding itself
+    # is held to the gaps of a modelled tick above; a real machine may preempt the worker).
+    assert len(workers) == 10 and threading.get_ident() not in workers
     assert sched.offload.next_wake_s == math.inf  # the run is over: nothing to keep clear of
     virtual = Scheduler(VirtualClock(), 0.001)  # no worker: never marked
     virtual.add_periodic(
