@@ -57,8 +57,9 @@ class ZenohPinger:
     `post` (the scheduler's offload) sends each query off the tick thread: `get` takes Zenoh's
     locks, which its own threads of normal priority hold too, so the real-time tick could wait
     behind one of them preempted (the sonar task was the longest task in most of IPC-2's
-    overrunning ticks). The tick only notes which ping it awaits; the query leaves within the
-    worker's wake, well inside the listening window."""
+    overrunning ticks). The tick only notes which ping it awaits; the query leaves in the
+    worker's next gap between ticks (about a millisecond; at most `OFFLOAD_MAX_DEFER_S`, 20 ms,
+    which still leaves the world's answer inside the 29 ms listening window)."""
 
     def __init__(
         self,

@@ -476,8 +476,12 @@ def run_world(
             t_s, counters = core.plant.t, asdict(core.counters)
             ticks = sched.stats.counters()  # this tick's counts: they agree with each other
 
-            data = {"t": t_s, "counters": counters, "drive_bus": drive.name}
-            data["drive_torn_reads"] = drive.torn_reads
+            data: dict[str, Any] = {
+                "t": t_s,
+                "counters": counters,
+                "drive_bus": drive.name,
+                "drive_torn_reads": drive.torn_reads,
+            }
             sched.offload.post(
                 "sim-status", lambda: status_stages(sched, ticks, data, status_pub.put)
             )
