@@ -96,7 +96,7 @@ def run_with_cut(
         group.start("ipc1", bed.run_in("ipc1", [*cli, "ipc1", *of("ipc1")]))
         observe = [sys.executable, str(REPO / "tests" / "netbed.py"), "observe"]
         observer = subprocess.Popen(
-            bed.run_in("obs", [*observe, "--mission", mission, *of("obs"), "--timeout", "100"]),
+            bed.run_in("obs", [*observe, "--mission", mission, *of("obs"), "--timeout", "75"]),
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
@@ -128,9 +128,15 @@ def run_with_cut(
             time.sleep(for_s)
             cut_by(bed, False)
             back = time.monotonic()
-        observer.wait(timeout=90)
+        # The observer gives up 75 s after it began (and still prints the final report), so
+        # a mission that never ends fails on what the observer saw, with the hosts' logs.
+        try:
+            observer.wait(timeout=90)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"the observer hung: {_logs(group, lines)}")
         reader.join(timeout=5)
         alive = {name: child.alive() for name, child in group.children.items()}
+        tails = {name: child.tail(40) for name, child in group.children.items()}
     finally:
         if observer is not None and observer.poll() is None:
             observer.kill()
@@ -143,6 +149,7 @@ def run_with_cut(
     record = tmp_path / "observer.jsonl"
     record.write_text("".join(json.dumps(r) + "\n" for r in [{"cut": cut, "back": back}, *lines]))
     lines.append({"hosts_alive_at_the_end": alive})
+    lines.append({"host_logs": tails})
     return lines, cut, back
 
 
@@ -192,12 +199,14 @@ def held_on_the_drive_bus(lines: list[dict[str, Any]], cut: float, back: float) 
 
 
 def _events(lines: list[dict[str, Any]]) -> list[str]:
-    """Every event, short, for a failure's message."""
-    return [
+    """Every event, short, then the hosts' last log lines, for a failure's message."""
+    events = [
         f"{e['t']:.3f} {e['event']} "
         + " ".join(f"{k}={v}" for k, v in e.items() if k not in ("event", "t"))
         for e in (r["event"] for r in lines if "event" in r)
     ]
+    logs = next((r["host_logs"] for r in reversed(lines) if "host_logs" in r), {})
+    return events + [f"--- {name}:\n{tail}" for name, tail in logs.items()]
 
 
 @pytest.mark.timeout(150)
@@ -248,7 +257,7 @@ def test_ipc1_unplugged_stops_the_robot_holds_and_resumes_without_a_lurch(tmp_pa
     lines, cut, back = run_with_cut(tmp_path, unplug("ipc1"))
     events = [r["event"] for r in lines if "event" in r]
     kinds = [e["event"] for e in events]
-    assert "mission_done" in kinds and "estop" not in kinds, kinds
+    assert "mission_done" in kinds and "estop" not in kinds, _events(lines)
     speeds = [(r["mono"], r["speed"]) for r in lines if "speed" in r]
     stopped = [v for t, v in speeds if cut + 1.0 <= t <= back]
     assert stopped and max(stopped) < 0.01, stopped
