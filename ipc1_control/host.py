@@ -254,7 +254,12 @@ def run_ipc1(
         from missions import parse_mission
 
         parse_mission("", "<warm-up>", robot)
-        sched.run(duration_s=duration_s, realtime_priority=REALTIME_PRIORITY, offload_thread=True)
+        sched.run(
+            duration_s=duration_s,
+            realtime_priority=REALTIME_PRIORITY,
+            offload_thread=True,
+            trace_as="ipc1",
+        )
         final = {
             **sched.stats.summary(),
             "drive_states": controller.drive_states,

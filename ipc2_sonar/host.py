@@ -261,7 +261,12 @@ def run_ipc2(
             f"{core.n} transducers, groups {[list(g) for g in core.schedule.groups]}, "
             f"window {core.schedule.listen_window_s * 1e3:.2f} ms, scans per {core.scan_mode}"
         )
-        sched.run(duration_s=duration_s, realtime_priority=REALTIME_PRIORITY, offload_thread=True)
+        sched.run(
+            duration_s=duration_s,
+            realtime_priority=REALTIME_PRIORITY,
+            offload_thread=True,
+            trace_as="ipc2",
+        )
         final = status(clock.now())
         say(
             "stopped: "

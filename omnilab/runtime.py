@@ -16,6 +16,7 @@ import bisect
 import collections
 import contextlib
 import gc
+import json
 import math
 import os
 import sys
@@ -23,6 +24,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -229,6 +231,7 @@ class Offload:
         self.sleep: Callable[[float], None] = time.sleep
         self.deferred = 0  # times a stage waited for a gap
         self.forced = 0  # stages that found no gap within OFFLOAD_MAX_DEFER_S and ran anyway
+        self.trace: TickTrace | None = None  # each stage's span, on `now`'s clock, when set
 
     @property
     def threaded(self) -> bool:
@@ -248,9 +251,11 @@ class Offload:
 
     def _run(self, name: str, work: Callable[[], object], *, in_gaps: bool = False) -> None:
         task, timer = self.task, self._timer
+        trace = self.trace if in_gaps else None
         if in_gaps:
             self._await_gap()
         started = timer()
+        began = self.now() if trace is not None else 0.0
         spent = 0.0  # the stages' own time, not the waits between them
         try:
             stages = work()
@@ -258,8 +263,12 @@ class Offload:
                 for _stage in stages:
                     if in_gaps:
                         spent += timer() - started
+                        if trace is not None:
+                            trace.stage(name, began, self.now())
                         self._await_gap()
                         started = timer()
+                        if trace is not None:
+                            began = self.now()
         except Exception as exc:  # a report that fails must not take its host down
             task.errors += 1
             if self._stats is not None:
@@ -269,6 +278,8 @@ class Offload:
                     self.on_error(name, exc)
         task.runs += 1
         spent += timer() - started
+        if trace is not None:
+            trace.stage(name, began, self.now())
         if spent > task.worst_s:
             task.worst_s = spent
 
@@ -521,6 +532,67 @@ class TickStats:
         }
 
 
+TICK_TRACE_ENV = "OMNILAB_TICK_TRACE"  # a folder: real hosts write their tick traces there
+TRACE_TICKS = 1 << 18  # the last 262,144 ticks (4.4 min at 1 kHz; 7.3 MB) [ticks]
+TRACE_JOBS = 1 << 15  # the last 32,768 offload stages (IPC-1: 15 a second) [stages]
+
+
+class TickTrace:
+    """Every tick as the tick thread saw it (deadline, lateness, busy time, which tasks ran) and
+    every offload stage's span on the same clock, the latest `ticks` and `jobs` of each.
+
+    The report's percentiles say how late ticks were, not what the late ones had in common: a
+    task in them, a tick index, a report being encoded on the worker at the deadline. A host
+    keeps this only when asked (`OMNILAB_TICK_TRACE`, `Scheduler.run(trace_as=)`); it costs a
+    few array writes a tick, and `python -m bench.ticktrace` reads what `save` wrote.
+    """
+
+    def __init__(self, ticks: int = TRACE_TICKS, jobs: int = TRACE_JOBS) -> None:
+        self.count = 0  # ticks recorded since the start (the ring holds the last `ticks`)
+        self.deadline_s = np.zeros(ticks)  # on the scheduler's clock [s]
+        self.late_s = np.zeros(ticks)  # [s]
+        self.busy_s = np.zeros(ticks)  # the tick's tasks, wake to done [s]
+        self.ran = np.zeros(ticks, dtype=np.uint64)  # bit i: the scheduler's task i ran
+        # (the task's name, its start and end on the scheduler's clock [s])
+        self.stages: collections.deque[tuple[str, float, float]] = collections.deque(maxlen=jobs)
+
+    def tick(self, deadline: float, late: float, busy: float, ran: int) -> None:
+        i = self.count % self.deadline_s.size
+        self.deadline_s[i] = deadline
+        self.late_s[i] = late
+        self.busy_s[i] = busy
+        self.ran[i] = ran
+        self.count += 1
+
+    def stage(self, name: str, start: float, end: float) -> None:
+        """One stage of offloaded work (called on the worker thread: a deque append)."""
+        self.stages.append((name, start, end))
+
+    def save(self, path: Path, task_names: Sequence[str], **meta: object) -> Path:
+        """Write the rings in time order as an .npz file with the task names (bit order) and
+        `meta` (JSON); returns the path."""
+        n = min(self.count, self.deadline_s.size)
+        order = (np.arange(n) + (self.count - n)) % self.deadline_s.size
+        stages = list(self.stages)
+        names = sorted({s[0] for s in stages})
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("wb") as out:
+            np.savez(
+                out,
+                deadline_s=self.deadline_s[order],
+                late_s=self.late_s[order],
+                busy_s=self.busy_s[order],
+                ran=self.ran[order],
+                task_names=np.array(list(task_names), dtype=str),
+                stage_names=np.array(names, dtype=str),
+                stage_name=np.array([names.index(s[0]) for s in stages], dtype=np.int32),
+                stage_start_s=np.array([s[1] for s in stages], dtype=float),
+                stage_end_s=np.array([s[2] for s in stages], dtype=float),
+                meta=np.array(json.dumps({"ticks_total": self.count, **meta})),
+            )
+        return path
+
+
 class Scheduler:
     """Runs registered tasks, highest priority (lowest number) first, on a base tick.
 
@@ -571,6 +643,7 @@ class Scheduler:
         self.offload = Offload(
             on_error=on_error, timer=timer, stats=self.stats
         )  # run(offload_thread=)
+        self.trace: TickTrace | None = None  # every tick, when set (run(trace_as=))
 
     # -- registration -------------------------------------------------------------------------
     def add_periodic(
@@ -692,6 +765,14 @@ class Scheduler:
         blame = self.stats.overrun_blame
         blame[culprit] = blame.get(culprit, 0) + 1
 
+    def _ran_mask(self, index: int) -> int:
+        """Bit i set for each task i (priority order) that ran in tick `index`."""
+        mask = 0
+        for i, task in enumerate(self._tasks[:64]):  # a trace keeps 64 bits a tick
+            if task.last_tick == index:
+                mask |= 1 << i
+        return mask
+
     def _next_index(self, index: int) -> int:
         """Sparse: the first tick from `index` on at which some task is due (events aside)."""
         if self._start is None:
@@ -759,6 +840,9 @@ class Scheduler:
         self._run_tick(index, deadline)
         done = clock.now()
         self.stats.record(lateness, done - woke)
+        trace = self.trace
+        if trace is not None:
+            trace.tick(deadline, lateness, done - woke, self._ran_mask(index))
         if done > deadline + self.tick_s:
             self.stats.overruns += 1
             self._blame(index, lateness, catching_up=self._last_done > deadline)
@@ -783,6 +867,7 @@ class Scheduler:
         max_ticks: int | None = None,
         realtime_priority: int | None = None,
         offload_thread: bool = False,
+        trace_as: str | None = None,
     ) -> None:
         """Step until stopped, `duration_s` of clock time passed, `until()` or `max_ticks`.
 
@@ -790,9 +875,14 @@ class Scheduler:
         SCHED_FIFO for the run (`realtime_thread`) and gives it back at the end. With
         `offload_thread` what tasks post to `offload` runs on its worker thread (started before
         the tick thread takes real-time priority, so it never has it) until the run ends.
+        With `trace_as` (the host's name) and `OMNILAB_TICK_TRACE` naming a folder, every tick
+        and offload stage is traced (`TickTrace`) and written there as NAME-PID.npz at the end.
         """
         restore = None
         self._run_thread = threading.get_ident()
+        folder = os.environ.get(TICK_TRACE_ENV, "") if trace_as is not None else ""
+        if folder:
+            self.trace = self.offload.trace = TickTrace()
         try:
             if offload_thread:
                 self.offload.start()
@@ -822,6 +912,16 @@ class Scheduler:
             self._mark_gaps = False
             self.offload.next_wake_s = math.inf  # no tick to keep clear of any more
             self.offload.stop()
+            if folder and self.trace is not None:
+                self._save_trace(Path(folder) / f"{trace_as}-{os.getpid()}.npz", str(trace_as))
+
+    def _save_trace(self, path: Path, host: str) -> None:
+        trace = self.trace
+        assert trace is not None
+        try:
+            trace.save(path, [t.name for t in self._tasks], host=host, tick_s=self.tick_s)
+        except OSError as exc:  # the run is over: a trace that cannot be written is only lost
+            print(f"omnilab: tick trace not written to {path}: {exc}", file=sys.stderr)
 
     def stop(self) -> None:
         """Ask `run` to return after the current tick: safe from any thread and from a signal

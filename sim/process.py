@@ -503,7 +503,12 @@ def run_world(
             f"on {robot.network.world}, {1 / robot.rates.physics_period_s:.0f} Hz, "
             f"{core.plant.substeps} substeps, drive bus {drive.name}"
         )
-        sched.run(duration_s=duration_s, realtime_priority=REALTIME_PRIORITY, offload_thread=True)
+        sched.run(
+            duration_s=duration_s,
+            realtime_priority=REALTIME_PRIORITY,
+            offload_thread=True,
+            trace_as="world",
+        )
         stats: dict[str, Any] = {
             "world_time_s": core.plant.t,
             **sched.stats.summary(),

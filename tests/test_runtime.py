@@ -19,9 +19,11 @@ from omnilab.runtime import (
     OFFLOAD_GAP_S,
     OFFLOAD_MAX_DEFER_S,
     OFFLOAD_RETRY_S,
+    TICK_TRACE_ENV,
     Offload,
     Scheduler,
     Tick,
+    TickTrace,
     VirtualClock,
     WallClock,
     linear_percentiles,
@@ -370,6 +372,65 @@ def test_scheduler_tells_its_worker_when_the_tick_thread_next_wakes() -> None:
     seen.clear()
     virtual.run(duration_s=0.01)
     assert seen == [math.inf] * 10
+
+
+def test_a_traced_run_writes_every_tick_and_each_offload_stage_on_one_clock(
+    tmp_path, monkeypatch
+) -> None:
+    # A real run on the wall clock with OMNILAB_TICK_TRACE set: 0.1 s of a 1 ms tick is 100
+    # ticks; "servo" runs in each, "kinematics" (every 10th tick) in ticks 0, 10, ..., 90, so
+    # the trace's task bits say so tick by tick; the report posted at tick 50 is a generator of
+    # two stages, each traced once, after that tick's deadline, on the deadlines' clock.
+    monkeypatch.setenv(TICK_TRACE_ENV, str(tmp_path / "traces"))
+    sched = Scheduler(WallClock(), 0.001)
+    sched.add_periodic("servo", 0.001, lambda t: None, priority=2)
+    sched.add_periodic("kinematics", 0.01, lambda t: None, priority=1)
+
+    def report() -> Iterator[None]:
+        yield  # the summary; then the JSON
+        return
+
+    sched.add_periodic(
+        "report", 0.1, lambda t: sched.offload.post("report", report), priority=3, offset_ticks=50
+    )
+    sched.run(duration_s=0.1, offload_thread=True, trace_as="host")
+    (written,) = (tmp_path / "traces").glob("host-*.npz")
+    with np.load(written) as trace:
+        names = list(trace["task_names"])
+        ran = trace["ran"]
+        deadline = trace["deadline_s"]
+        stages = trace["stage_start_s"], trace["stage_end_s"]
+        stage_names = list(trace["stage_names"][trace["stage_name"]])
+    assert names == ["kinematics", "servo", "report"]  # priority order: bit 0, 1, 2
+    assert ran.size == 100 and np.allclose(np.diff(deadline), 0.001)
+    kin, servo, rep = (ran >> np.uint64(b) & np.uint64(1) for b in (0, 1, 2))
+    assert servo.all() and list(np.flatnonzero(kin)) == list(range(0, 100, 10))
+    assert list(np.flatnonzero(rep)) == [50]
+    assert stage_names == ["report", "report"]
+    assert np.all(stages[0] >= deadline[50]) and np.all(stages[1] >= stages[0])
+
+
+def test_the_trace_ring_keeps_the_latest_ticks_in_time_order(tmp_path) -> None:
+    trace = TickTrace(ticks=16, jobs=4)
+    for k in range(40):  # the ring wraps twice and a half
+        trace.tick(deadline=k * 0.001, late=k * 1e-6, busy=0.0, ran=k % 3)
+    for k in range(6):
+        trace.stage("report", k * 0.01, k * 0.01 + 0.0005)
+    path = trace.save(tmp_path / "t.npz", ["a", "b"], host="test")
+    with np.load(path) as saved:
+        assert list(np.rint(saved["deadline_s"] * 1000)) == list(range(24, 40))
+        assert list(saved["ran"]) == [k % 3 for k in range(24, 40)]
+        assert list(np.rint(saved["stage_start_s"] * 100)) == [2, 3, 4, 5]  # the last 4
+        assert '"ticks_total": 40' in str(saved["meta"])
+
+
+def test_an_untraced_run_keeps_no_trace_even_with_the_folder_set(tmp_path, monkeypatch) -> None:
+    # Virtual runs and tests step schedulers without trace_as: the variable must not reach them.
+    monkeypatch.setenv(TICK_TRACE_ENV, str(tmp_path))
+    sched = Scheduler(VirtualClock(), 0.001)
+    sched.add_periodic("servo", 0.001, lambda t: None, priority=1)
+    sched.run(duration_s=0.01)
+    assert sched.trace is None and list(tmp_path.iterdir()) == []
 
 
 def test_far_behind_schedule_resyncs_instead_of_bursting():
