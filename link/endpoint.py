@@ -218,6 +218,7 @@ class SerialEndpoint:
         self._last_valid_t: float | None = None
         self._last_error_t: float | None = None
         self._last_hb_t: float | None = None
+        self._token_gone_t: float | None = None  # when a tick first saw the peer's token gone
         self._peer_hb: tuple[int, float] | None = None  # (peer t_us, our receive time)
         self._tx_baseline: int | None = None  # the peer's count before the frames we counted
         self._peer_tx_last = 0  # its count in its last heartbeat
@@ -559,7 +560,14 @@ class SerialEndpoint:
         """The link state and its reason at `now`, from what has been received."""
         timeout = self.serial.down_timeout_s
         if self.wire.peer_alive is False:
-            return "down", f"{self.peer} liveliness token gone"
+            # The token's departure is Zenoh's word on the peer, its heartbeats the peer's own:
+            # a heartbeat more than a period after the token went (not one in flight as the
+            # peer closed) proves it is there, so a departure that arrived late or out of order
+            # (an old transport closing after its successor opened) cannot hold the line down
+            # while the peer talks.
+            gone, hb = self._token_gone_t, self._last_hb_t
+            if gone is None or hb is None or hb <= gone + self.serial.heartbeat_period_s:
+                return "down", f"{self.peer} liveliness token gone"
         if self._last_valid_t is None:
             return "down", "no valid frame yet"
         if now - self._last_valid_t > timeout:
@@ -575,6 +583,11 @@ class SerialEndpoint:
 
     def _update_state(self, now: float) -> None:
         s = self._s
+        if self.wire.peer_alive is False:
+            if self._token_gone_t is None:
+                self._token_gone_t = now
+        else:
+            self._token_gone_t = None
         state, reason = self._state_at(now)
         if state != s.state:
             s.state, s.state_since_s, s.state_reason = state, now, reason

@@ -188,6 +188,28 @@ def test_peer_liveliness_gone_is_down_at_once() -> None:
     assert p.ipc1.state == "down" and "liveliness" in p.ipc1.stats.state_reason
 
 
+def test_heartbeats_after_the_peers_token_went_bring_the_line_back() -> None:
+    # Zenoh says the peer's token went (a departure that came late, out of order with the
+    # new transport's arrival) while the peer keeps sending: down at once, as above; its next
+    # heartbeat more than a period (0.1 s) later proves it is there, so the line is up again
+    # within two periods and a bit, never held down while the peer talks.
+    p = make_pair()
+    with_scans(p)
+    p.sched.run(duration_s=0.5)
+    p.ipc1.wire.peer_alive = False  # only IPC-1's wire hears of it; IPC-2 sends on
+    p.sched.run(max_ticks=2)
+    assert p.ipc1.state == "down" and "liveliness" in p.ipc1.stats.state_reason
+    gone_t = p.clock.now()
+    p.sched.run(duration_s=0.25)
+    back = [t for t, s, _ in p.ipc1.stats.transitions if s == "up" and t > gone_t]
+    hb = p.ipc1.serial.heartbeat_period_s
+    assert back and back[0] - gone_t <= 2 * hb + 0.01, p.ipc1.stats.transitions
+    # A peer that closed sends nothing more: down, and it stays so.
+    p.ipc2.wire.close()
+    p.sched.run(duration_s=1.0)
+    assert p.ipc1.state == "down"
+
+
 def test_duplicates_and_reordering_are_counted_and_never_handed_on() -> None:
     p = make_pair(["serial.chunk_bytes=256"], tick_s=0.01)
     with_scans(p, 0.01)
