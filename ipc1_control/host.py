@@ -2,11 +2,13 @@
 
 Everything is built from the robot description: a Scheduler on the sleep-only WallClock
 ticking every `rates.servo_period_s` (its thread alone at SCHED_FIFO where the system allows),
-the serial endpoint (its receive task is the sensor-receive event
-task, run when the line's receive interrupt sets its flag), the drive bus, and the Controller's
+the serial endpoint (its receive task is the sensor-receive event task, run when the line's
+receive interrupt sets its flag; the wire is polled at the start of that priority each tick, so
+the interrupt runs on the tick thread: link/zenoh_wire.py), the drive bus, and the Controller's
 tasks in the paper's priority order (executive.py lists them).
 
-Threads: the scheduler (main thread) runs every task; Zenoh callbacks only store (drive/state:
+Threads: the scheduler (main thread) runs every task; the serial line's chunks wait in Zenoh's
+own ring (no Python on its thread); Zenoh callbacks only store (drive/state:
 one reference store) or queue (ipc1/cmd: validated, then queued for the next tick); on the
 shared-memory drive bus (`network.drive_bus = "shm"`, the default) there is no drive callback at
 all: the servo task reads and writes the segment itself. The command
@@ -168,7 +170,9 @@ def run_ipc1(
     session = open_session(robot.network, "ipc1")
     closers: list[Any] = []
     try:
-        wire = ZenohWire(session, keys, "ipc1")  # declares the liveliness token alive/ipc1
+        # Polled by the sensor task each tick (no Python on Zenoh's thread); declares the
+        # liveliness token alive/ipc1.
+        wire = ZenohWire(session, keys, "ipc1", polled=True)
         closers.append(wire)
         drive = open_drive_bus(robot, session, keys)
         closers.append(drive)

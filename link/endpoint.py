@@ -232,6 +232,10 @@ class SerialEndpoint:
         self._n_sensors = n_sensors
         self._max_range_mm = round(robot.sonar.max_range_m * 1000)
 
+        if wire.polled:  # the wire's interrupt runs here, first in the receive's priority
+            scheduler.add_periodic(
+                f"{name}-poll", scheduler.tick_s, lambda _tick: wire.poll(), priority=priority
+            )
         self.flag = scheduler.add_event(f"{name}-rx", self._rx_task, priority=priority)
         ring, flag = self.ring, self.flag
 

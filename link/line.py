@@ -30,16 +30,27 @@ class Wire(Protocol):
 
     `peer_alive` is True/False once the wire has seen the peer's liveliness come or go, None when
     it cannot tell (the endpoint then relies on its down timeout alone).
+
+    A `polled` wire calls the receive interrupt only from `poll`, which the endpoint's tick
+    calls once a tick: what arrived waits in the wire's own bounded FIFO meanwhile (a UART's),
+    so no other thread runs Python for it.
     """
 
     peer_alive: bool | None
+    polled: bool
 
     def send(self, data: bytes) -> None:
         """Put one chunk on the line. Called from the scheduler thread only."""
         ...
 
     def set_receiver(self, irq: Receiver) -> None:
-        """Install the receive interrupt: called with each chunk, from any thread."""
+        """Install the receive interrupt: called with each chunk, from any thread (a polled
+        wire: from `poll`)."""
+        ...
+
+    def poll(self) -> None:
+        """A polled wire: hand what arrived since the last call to the receive interrupt, in
+        order. Otherwise nothing. Called from the scheduler thread only."""
         ...
 
     def close(self) -> None: ...
@@ -252,6 +263,7 @@ class MemoryWire:
     def __init__(self) -> None:
         self.peer: MemoryWire | None = None
         self.peer_alive: bool | None = None
+        self.polled = False  # `send` interrupts the peer at once
         self._irq: Receiver | None = None
         self.closed = False
 
@@ -262,6 +274,9 @@ class MemoryWire:
 
     def set_receiver(self, irq: Receiver) -> None:
         self._irq = irq
+
+    def poll(self) -> None:
+        pass
 
     def close(self) -> None:
         self.closed = True

@@ -1,9 +1,18 @@
 """The serial line over Zenoh: the wire, the peer's liveliness, the fault profile and the stats.
 
 `ZenohWire` publishes this end's chunks on `serial/ipc2-ipc1` (IPC-2) or `serial/ipc1-ipc2`
-(IPC-1) and subscribes to the other direction; its subscriber callback is the UART receive
-interrupt: it appends the chunk to the ring and sets the receive task's flag, nothing else. It
-also watches the peer's liveliness token `alive/<peer>` (and can declare this end's own).
+(IPC-1) and subscribes to the other direction. On a sparse host (IPC-2) the subscriber callback
+is the UART receive interrupt: it appends the chunk to the endpoint's ring and sets the receive
+task's flag, nothing else, and so wakes the sleeping tick. A dense host (IPC-1, a tick every
+millisecond) polls instead (`polled=True`): Zenoh's receive thread puts each chunk in a bounded
+ring of the subscriber's own (zenoh's RingChannel, in Rust: no Python, no GIL on that thread;
+the UART's FIFO: when full the oldest chunk is lost, an overrun the frames' CRC and sequence
+numbers show) and the tick's first sensor task moves them on, so the receive task runs at the
+same tick as it would have after the interrupt. A callback takes the GIL on Zenoh's thread at
+any moment, the tick's wake included: IPC-1's ticks that served a chunk were 16-17 % of its
+ticks and 26-35 % of those that started more than 150 us late; polled, 17 % and 8-22 %
+(docs/LINK.md). It also watches the peer's liveliness token `alive/<peer>` (and can
+declare this end's own).
 
 `LinkControl` gives a running endpoint its fault profile from `link/faults` (JSON
 ``{"up": PROFILE, "down": PROFILE}``) and answers `link/stats/<role>` queries with the latest
@@ -26,12 +35,23 @@ from link.line import Receiver
 
 log = logging.getLogger(__name__)
 
+# A polled wire's FIFO [chunks]: IPC-2 sends at most a chunk a millisecond, so 4 s of the line
+# (a tick thread stalled that long has long declared the line down, serial.down_timeout_s).
+POLLED_FIFO_CHUNKS = 4096
+
 
 class ZenohWire:
     """One end of the line on a Zenoh session (see the module docstring)."""
 
     def __init__(
-        self, session: zenoh.Session, keys: Keys, role: str, *, declare_alive: bool = True
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        role: str,
+        *,
+        declare_alive: bool = True,
+        polled: bool = False,
+        fifo_chunks: int = POLLED_FIFO_CHUNKS,
     ):
         if role not in ROLES:
             raise ValueError(f"role must be 'ipc1' or 'ipc2', got {role!r}")
@@ -49,7 +69,10 @@ class ZenohWire:
         self._pub = session.declare_publisher(
             tx_key, express=True, congestion_control=zenoh.CongestionControl.BLOCK
         )
-        self._sub = session.declare_subscriber(rx_key, self._on_sample)
+        self.polled = polled
+        self._sub: Any = session.declare_subscriber(
+            rx_key, zenoh.handlers.RingChannel(fifo_chunks) if polled else self._on_sample
+        )
         self._token = (
             session.liveliness().declare_token(keys.alive(role)) if declare_alive else None
         )
@@ -60,6 +83,17 @@ class ZenohWire:
     def _on_sample(self, sample: zenoh.Sample) -> None:
         irq = self._irq
         if irq is not None:
+            irq(sample.payload.to_bytes())
+
+    def poll(self) -> None:
+        irq = self._irq
+        if not self.polled or irq is None:
+            return
+        try_recv = self._sub.try_recv
+        while True:
+            sample = try_recv()
+            if sample is None:
+                return
             irq(sample.payload.to_bytes())
 
     def _on_alive(self, sample: zenoh.Sample) -> None:

@@ -58,7 +58,7 @@ class FakeIpc1:
     def __init__(self, robot: Robot, session: zenoh.Session, keys: Keys):
         self.clock = WallClock()
         self.sched = Scheduler(self.clock, robot.rates.servo_period_s)
-        self.wire = ZenohWire(session, keys, "ipc1")
+        self.wire = ZenohWire(session, keys, "ipc1", polled=True)
         self.endpoint = SerialEndpoint(robot, "ipc1", self.wire, self.clock, self.sched)
         self.lock = threading.Lock()
         self.scans: list[SonarScan] = []
