@@ -7,13 +7,16 @@ offload stage (`omnilab.runtime.TickTrace`) and writes DIR/HOST-PID.npz when it 
 
     python -m bench.ticktrace DIR [--late-us 150] [--skip-s 3]
 
-prints, per host, as JSON: the lateness figures; for each set of tasks that ran together, how
-many ticks ran it and how many of them started late (a task whose ticks are late more often
-than the others' is the suspect, or the tick's index: `by_index_mod`, for the 10 ms tasks of a
-1 kHz host); which offload work was running at the deadline of the late ticks, beside how often
-it runs at any deadline (a report on the worker holds the GIL when the tick wakes); and each
-offload stage's duration. Late means more than `--late-us` past the deadline; the first
-`--skip-s` seconds (start-up) are left out.
+prints, per host, as JSON: the lateness figures; each task's time in the ticks it ran in; for
+each set of tasks that ran together, how many ticks ran it and how many of them started late (a
+task whose ticks are late more often than the others' is the suspect, or the tick's index:
+`by_index_mod`, for the 10 ms tasks of a 1 kHz host); which offload work was running at the
+deadline of the late ticks, beside how often it runs at any deadline (a report on the worker
+holds the GIL when the tick wakes), and each offload stage's duration; and, the hosts of one
+machine sharing its monotonic clock, how many of the other hosts' ticks were running at this
+host's deadlines (`others_running`: on 2 cores, two real-time ticks running leave no CPU for
+a third) and which (`other_host_running`). Late means more than `--late-us` past the deadline;
+the first `--skip-s` seconds (start-up) are left out.
 """
 
 from __future__ import annotations
@@ -41,8 +44,14 @@ def _set_names(mask: int, names: list[str]) -> str:
     return "+".join(n for i, n in enumerate(names) if mask >> i & 1) or "(none)"
 
 
-def analyse(trace: dict[str, Any], late_us: float = 150.0, skip_s: float = 3.0) -> dict[str, Any]:
-    """The figures described in the module docstring, for one host's trace."""
+def analyse(
+    trace: dict[str, Any],
+    late_us: float = 150.0,
+    skip_s: float = 3.0,
+    others: dict[str, dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """The figures described in the module docstring, for one host's trace; `others`: the
+    other hosts' traces of the same run, by name."""
     deadline = trace["deadline_s"]
     keep = deadline >= (deadline[0] + skip_s if deadline.size else 0.0)
     deadline, late_us_all = deadline[keep], trace["late_s"][keep] * 1e6
@@ -69,6 +78,14 @@ def analyse(trace: dict[str, Any], late_us: float = 150.0, skip_s: float = 3.0) 
             "busy_us": percentiles(busy_us[of], (50, 99)),
         }
     out["by_task_set"] = dict(sorted(sets.items(), key=lambda kv: -kv[1]["late"]))
+    task_s = trace["task_s"][keep] if "task_s" in trace else None
+    if task_s is not None:
+        out["task_us"] = {
+            name: percentiles(task_s[ran >> np.uint64(i) & np.uint64(1) == 1, i] * 1e6, (50, 99))
+            for i, name in enumerate(names[: task_s.shape[1]])
+        }
+    if others:
+        out.update(_others_at(deadline, is_late, others))
     index = np.rint((deadline - deadline[0]) / tick_s).astype(np.int64)
     mod = 10
     out["by_index_mod"] = {
@@ -81,6 +98,36 @@ def analyse(trace: dict[str, Any], late_us: float = 150.0, skip_s: float = 3.0) 
     }
     out["offload_at_deadline"] = _offload_at(trace, deadline, is_late)
     return out
+
+
+def _running_at(trace: dict[str, Any], at: np.ndarray) -> np.ndarray:
+    """Whether one of `trace`'s ticks was running (woken, not done) at each time in `at`."""
+    start = trace["deadline_s"] + trace["late_s"]
+    end = start + trace["busy_s"]
+    order = np.argsort(start)
+    start, end = start[order], end[order]
+    j = np.searchsorted(start, at, side="right") - 1
+    return (j >= 0) & (end[np.maximum(j, 0)] > at)
+
+
+def _others_at(
+    deadline: np.ndarray, is_late: np.ndarray, others: dict[str, dict[str, Any]]
+) -> dict[str, Any]:
+    running = {name: _running_at(t, deadline) for name, t in others.items() if t["busy_s"].size}
+    count = np.sum(list(running.values()), axis=0) if running else np.zeros(deadline.size)
+    return {
+        "others_running": {
+            str(k): {"ticks": int((count == k).sum()), "late": int(((count == k) & is_late).sum())}
+            for k in range(len(running) + 1)
+        },
+        "other_host_running": {
+            name: {
+                "share_of_late": round(float((r & is_late).sum() / max(1, is_late.sum())), 4),
+                "share_of_all": round(float(r.sum() / deadline.size), 4),
+            }
+            for name, r in running.items()
+        },
+    }
 
 
 def _offload_at(trace: dict[str, Any], deadline: np.ndarray, is_late: np.ndarray) -> dict[str, Any]:
@@ -118,7 +165,16 @@ def main(argv: list[str] | None = None) -> int:
     if not files:
         print(f"python -m bench.ticktrace: no *.npz tick traces in {args.folder}", file=sys.stderr)
         return 2
-    result = {f.name: analyse(load(f), args.late_us, args.skip_s) for f in files}
+    traces = {f.name: load(f) for f in files}
+    result = {
+        name: analyse(
+            trace,
+            args.late_us,
+            args.skip_s,
+            {t["meta"].get("host", other): t for other, t in traces.items() if other != name},
+        )
+        for name, trace in traces.items()
+    }
     print(json.dumps(result, indent=2, default=float))
     return 0
 

@@ -533,13 +533,14 @@ class TickStats:
 
 
 TICK_TRACE_ENV = "OMNILAB_TICK_TRACE"  # a folder: real hosts write their tick traces there
-TRACE_TICKS = 1 << 18  # the last 262,144 ticks (4.4 min at 1 kHz; 7.3 MB) [ticks]
+TRACE_TICKS = 1 << 17  # the last 131,072 ticks (2.2 min at 1 kHz; ~10 MB with 16 tasks)
 TRACE_JOBS = 1 << 15  # the last 32,768 offload stages (IPC-1: 15 a second) [stages]
 
 
 class TickTrace:
-    """Every tick as the tick thread saw it (deadline, lateness, busy time, which tasks ran) and
-    every offload stage's span on the same clock, the latest `ticks` and `jobs` of each.
+    """Every tick as the tick thread saw it (deadline, lateness, busy time, which tasks ran and
+    each one's time) and every offload stage's span on the same clock, the latest `ticks` and
+    `jobs` of each, for the first `width` tasks (64 at most: a bit each).
 
     The report's percentiles say how late ticks were, not what the late ones had in common: a
     task in them, a tick index, a report being encoded on the worker at the deadline. A host
@@ -547,21 +548,30 @@ class TickTrace:
     few array writes a tick, and `python -m bench.ticktrace` reads what `save` wrote.
     """
 
-    def __init__(self, ticks: int = TRACE_TICKS, jobs: int = TRACE_JOBS) -> None:
+    def __init__(self, ticks: int = TRACE_TICKS, jobs: int = TRACE_JOBS, width: int = 16) -> None:
         self.count = 0  # ticks recorded since the start (the ring holds the last `ticks`)
+        self.width = min(64, width)
         self.deadline_s = np.zeros(ticks)  # on the scheduler's clock [s]
         self.late_s = np.zeros(ticks)  # [s]
         self.busy_s = np.zeros(ticks)  # the tick's tasks, wake to done [s]
         self.ran = np.zeros(ticks, dtype=np.uint64)  # bit i: the scheduler's task i ran
+        # Task i's time in the tick [s], where bit i of `ran` is set (elsewhere stale).
+        self.task_s = np.zeros((ticks, self.width), dtype=np.float32)
         # (the task's name, its start and end on the scheduler's clock [s])
         self.stages: collections.deque[tuple[str, float, float]] = collections.deque(maxlen=jobs)
 
-    def tick(self, deadline: float, late: float, busy: float, ran: int) -> None:
+    def tick(
+        self, deadline: float, late: float, busy: float, ran: int, spent: Sequence[float] = ()
+    ) -> None:
+        """One tick: `ran` a bit per task, `spent` each task's time by bit [s] (0 if it did
+        not run)."""
         i = self.count % self.deadline_s.size
         self.deadline_s[i] = deadline
         self.late_s[i] = late
         self.busy_s[i] = busy
         self.ran[i] = ran
+        if spent:
+            self.task_s[i, : len(spent)] = spent
         self.count += 1
 
     def stage(self, name: str, start: float, end: float) -> None:
@@ -583,6 +593,7 @@ class TickTrace:
                 late_s=self.late_s[order],
                 busy_s=self.busy_s[order],
                 ran=self.ran[order],
+                task_s=self.task_s[order],
                 task_names=np.array(list(task_names), dtype=str),
                 stage_names=np.array(names, dtype=str),
                 stage_name=np.array([names.index(s[0]) for s in stages], dtype=np.int32),
@@ -765,13 +776,19 @@ class Scheduler:
         blame = self.stats.overrun_blame
         blame[culprit] = blame.get(culprit, 0) + 1
 
-    def _ran_mask(self, index: int) -> int:
-        """Bit i set for each task i (priority order) that ran in tick `index`."""
+    def _trace_tick(
+        self, trace: TickTrace, index: int, deadline: float, late: float, busy: float
+    ) -> None:
+        """Tick `index` into `trace`: bit i and its time for each task i (priority order) that
+        ran in it."""
         mask = 0
-        for i, task in enumerate(self._tasks[:64]):  # a trace keeps 64 bits a tick
+        spent = [0.0] * min(len(self._tasks), trace.width)
+        for i in range(len(spent)):
+            task = self._tasks[i]
             if task.last_tick == index:
                 mask |= 1 << i
-        return mask
+                spent[i] = task.last_s
+        trace.tick(deadline, late, busy, mask, spent)
 
     def _next_index(self, index: int) -> int:
         """Sparse: the first tick from `index` on at which some task is due (events aside)."""
@@ -842,7 +859,7 @@ class Scheduler:
         self.stats.record(lateness, done - woke)
         trace = self.trace
         if trace is not None:
-            trace.tick(deadline, lateness, done - woke, self._ran_mask(index))
+            self._trace_tick(trace, index, deadline, lateness, done - woke)
         if done > deadline + self.tick_s:
             self.stats.overruns += 1
             self._blame(index, lateness, catching_up=self._last_done > deadline)
@@ -882,7 +899,7 @@ class Scheduler:
         self._run_thread = threading.get_ident()
         folder = os.environ.get(TICK_TRACE_ENV, "") if trace_as is not None else ""
         if folder:
-            self.trace = self.offload.trace = TickTrace()
+            self.trace = self.offload.trace = TickTrace(width=len(self._tasks))
         try:
             if offload_thread:
                 self.offload.start()

@@ -21,20 +21,34 @@ from omnilab_app.launcher import wait_for
 
 
 def _made_up_trace(tmp_path: Path) -> Path:
-    """4 s of a 1 kHz host: "servo" every tick, "kinematics" with it every 10th tick; the
-    kinematics ticks start 200 us late, the others 10 us; a report's stage on the worker runs
-    over the deadlines of ticks 3500-3504 (late: 3500; on time: the other four)."""
-    trace = TickTrace()
+    """4 s of a 1 kHz host: "servo" (40 us) every tick, "kinematics" (250 us) with it every
+    10th tick; the kinematics ticks start 200 us late, the others 10 us; a report's stage on
+    the worker runs over the deadlines of ticks 3500-3504 (late: 3500; on time: the other
+    four)."""
+    trace = TickTrace(width=2)
     for k in range(4000):
         kin = k % 10 == 0
-        trace.tick(k * 0.001, 200e-6 if kin else 10e-6, 50e-6, 0b11 if kin else 0b10)
+        spent = (250e-6 if kin else 0.0, 40e-6)
+        trace.tick(k * 0.001, 200e-6 if kin else 10e-6, sum(spent), 0b11 if kin else 0b10, spent)
     trace.stage("report", 3.4999, 3.5045)
     return trace.save(tmp_path / "ipc1-1.npz", ["kinematics", "servo"], host="ipc1", tick_s=0.001)
 
 
+def _a_neighbour(tmp_path: Path) -> Path:
+    """Another host of the same machine: its ticks wake 100 us before the first host's
+    deadlines and take 50 us, but every 10th (at the first host's kinematics ticks) 300 us,
+    running over the first host's deadline."""
+    trace = TickTrace(width=1)
+    for k in range(4000):
+        busy = 300e-6 if k % 10 == 0 else 50e-6
+        trace.tick(k * 0.001 - 100e-6, 0.0, busy, 0b1, (busy,))
+    return trace.save(tmp_path / "world-2.npz", ["physics"], host="world", tick_s=0.001)
+
+
 def test_late_ticks_are_told_by_task_set_tick_index_and_offload_work(tmp_path) -> None:
     # skip 1 s: ticks 1000-3999 remain (3000 ticks; 300 of them kinematics ticks, all late).
-    result = analyse(load(_made_up_trace(tmp_path)), late_us=150.0, skip_s=1.0)
+    others = {"world": load(_a_neighbour(tmp_path))}
+    result = analyse(load(_made_up_trace(tmp_path)), late_us=150.0, skip_s=1.0, others=others)
     assert result["host"] == "ipc1" and result["ticks"] == 3000
     assert result["late_over_150_us"] == 300
     sets = result["by_task_set"]
@@ -50,6 +64,16 @@ def test_late_ticks_are_told_by_task_set_tick_index_and_offload_work(tmp_path) -
     )
     assert report["share_of_all"] == pytest.approx(5 / 3000, abs=1e-4)
     assert report["stage_us"]["p50"] == pytest.approx(4600.0)
+    # Each task's own time, over the ticks it ran in.
+    assert result["task_us"]["kinematics"]["n"] == 300
+    assert result["task_us"]["kinematics"]["p50"] == pytest.approx(250.0, rel=1e-3)
+    assert result["task_us"]["servo"]["n"] == 3000
+    # The neighbour ran over the deadline of exactly the 300 late ticks.
+    assert result["others_running"] == {
+        "0": {"ticks": 2700, "late": 0},
+        "1": {"ticks": 300, "late": 300},
+    }
+    assert result["other_host_running"]["world"] == {"share_of_late": 1.0, "share_of_all": 0.1}
 
 
 def test_a_folder_without_traces_is_an_error_that_names_it(tmp_path, capsys) -> None:

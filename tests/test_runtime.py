@@ -379,12 +379,19 @@ def test_a_traced_run_writes_every_tick_and_each_offload_stage_on_one_clock(
 ) -> None:
     # A real run on the wall clock with OMNILAB_TICK_TRACE set: 0.1 s of a 1 ms tick is 100
     # ticks; "servo" runs in each, "kinematics" (every 10th tick) in ticks 0, 10, ..., 90, so
-    # the trace's task bits say so tick by tick; the report posted at tick 50 is a generator of
-    # two stages, each traced once, after that tick's deadline, on the deadlines' clock.
+    # the trace's task bits say so tick by tick, and kinematics' time (it works 200 us) in each
+    # of its ticks; the report posted at tick 50 is a generator of two stages, each traced once,
+    # after that tick's deadline, on the deadlines' clock.
     monkeypatch.setenv(TICK_TRACE_ENV, str(tmp_path / "traces"))
     sched = Scheduler(WallClock(), 0.001)
     sched.add_periodic("servo", 0.001, lambda t: None, priority=2)
-    sched.add_periodic("kinematics", 0.01, lambda t: None, priority=1)
+
+    def kinematics(_tick: Tick) -> None:
+        end = time.perf_counter() + 200e-6
+        while time.perf_counter() < end:
+            pass
+
+    sched.add_periodic("kinematics", 0.01, kinematics, priority=1)
 
     def report() -> Iterator[None]:
         yield  # the summary; then the JSON
@@ -398,6 +405,7 @@ def test_a_traced_run_writes_every_tick_and_each_offload_stage_on_one_clock(
     with np.load(written) as trace:
         names = list(trace["task_names"])
         ran = trace["ran"]
+        task_s = trace["task_s"]
         deadline = trace["deadline_s"]
         stages = trace["stage_start_s"], trace["stage_end_s"]
         stage_names = list(trace["stage_names"][trace["stage_name"]])
@@ -405,6 +413,7 @@ def test_a_traced_run_writes_every_tick_and_each_offload_stage_on_one_clock(
     assert ran.size == 100 and np.allclose(np.diff(deadline), 0.001)
     kin, servo, rep = (ran >> np.uint64(b) & np.uint64(1) for b in (0, 1, 2))
     assert servo.all() and list(np.flatnonzero(kin)) == list(range(0, 100, 10))
+    assert np.all(task_s[kin == 1, 0] >= 200e-6) and np.median(task_s[:, 1]) < 200e-6
     assert list(np.flatnonzero(rep)) == [50]
     assert stage_names == ["report", "report"]
     assert np.all(stages[0] >= deadline[50]) and np.all(stages[1] >= stages[0])
