@@ -40,8 +40,13 @@ def _wires(
 
 
 @pytest.mark.timeout(60)
-def test_a_polled_wire_delivers_only_when_polled_and_in_order(net_robot, sessions) -> None:
-    ipc1, ipc2 = _wires(net_robot, sessions, fifo_chunks=64)
+@pytest.mark.parametrize("fifo_chunks", [64, 8], ids=["room", "overrun"])
+def test_a_polled_wire_delivers_only_when_polled_in_order_and_the_newest_if_full(
+    net_robot, sessions, fifo_chunks: int
+) -> None:
+    # 20 chunks sent before the tick polls. With room for 64 all come, in order, once; with
+    # room for 8 (a tick thread stalled) the FIFO has lost the oldest 12, as a UART's overrun.
+    ipc1, ipc2 = _wires(net_robot, sessions, fifo_chunks=fifo_chunks)
     got: list[bytes] = []
     ipc1.set_receiver(got.append)
     try:
@@ -51,27 +56,9 @@ def test_a_polled_wire_delivers_only_when_polled_and_in_order(net_robot, session
         time.sleep(0.5)  # on loopback the chunks have long arrived
         assert got == []  # nothing ran on Zenoh's thread: the chunks wait for the tick
         ipc1.poll()
-        assert got == chunks
+        assert got == chunks[-fifo_chunks:]
         ipc1.poll()
-        assert got == chunks  # each chunk once
-    finally:
-        ipc1.close()
-        ipc2.close()
-
-
-@pytest.mark.timeout(60)
-def test_a_full_fifo_loses_the_oldest_chunks(net_robot, sessions) -> None:
-    # 8 chunks of room, 20 sent before a poll (a tick thread stalled): the last 8 remain.
-    ipc1, ipc2 = _wires(net_robot, sessions, fifo_chunks=8)
-    got: list[bytes] = []
-    ipc1.set_receiver(got.append)
-    try:
-        chunks = [bytes([i]) * 12 for i in range(20)]
-        for chunk in chunks:
-            ipc2.send(chunk)
-        time.sleep(0.5)
-        ipc1.poll()
-        assert got == chunks[-8:]
+        assert got == chunks[-fifo_chunks:]  # each chunk once
     finally:
         ipc1.close()
         ipc2.close()
