@@ -84,16 +84,18 @@ def test_a_folder_without_traces_is_an_error_that_names_it(tmp_path, capsys) -> 
 @pytest.mark.integration
 @pytest.mark.timeout(120)
 def test_the_platform_traced_writes_every_hosts_ticks(processes, net_overrides, tmp_path) -> None:
-    # What a user runs: `OMNILAB_TICK_TRACE=DIR omnilab up --no-console`, stopped after a few
-    # seconds, then `python -m bench.ticktrace DIR`. Each host wrote its file at the stop.
+    # What a user runs: `omnilab up --no-console --tick-trace DIR` (it sets OMNILAB_TICK_TRACE
+    # for its children), stopped after a few seconds, then `python -m bench.ticktrace DIR`.
+    # Each host wrote its file at the stop.
     # IPC-1 runs every 1 ms tick (servo in each, the 10 ms kinematics in one of ten); the world
     # too (physics); IPC-2 is sparse (a scan group every ~30 ms and the bytes it paces: fewer
     # ticks than milliseconds). IPC-1's 5 Hz report runs on its worker in stages.
     folder = tmp_path / "traces"
-    processes.env[TICK_TRACE_ENV] = str(folder)
+    assert TICK_TRACE_ENV not in processes.env
     sets = [a for o in net_overrides for a in ("--set", o)]
+    run_dir = str(tmp_path / "run")
     up = processes.start_omnilab(
-        "up", ["up", "--no-console", *sets, "--run-dir", str(tmp_path / "run")]
+        "up", ["up", "--no-console", *sets, "--run-dir", run_dir, "--tick-trace", str(folder)]
     )
     assert wait_for(lambda: "all processes up" in up.tail(), 60.0), up.tail()
     pids = [int(p) for p in re.findall(r"is up \(pid (\d+)", up.tail())]

@@ -58,6 +58,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--no-console", action="store_true", help="start the processes only; stop on ctrl+c"
     )
     parser.add_argument(
+        "--tick-trace",
+        metavar="DIR",
+        default=None,
+        help="each host keeps every tick and writes it to DIR/HOST-PID.npz when it stops; "
+        "`python -m bench.ticktrace DIR` reads them (docs/ARCHITECTURE.md)",
+    )
+    parser.add_argument(
         "--foxglove",
         metavar="PORT",
         nargs="?",
@@ -104,6 +111,11 @@ class Supervisor:
         self.args = args
         self.run_dir = run_dir
         self.group = ProcessGroup(run_dir)
+        trace = getattr(args, "tick_trace", None)
+        if trace:
+            from omnilab.runtime import TICK_TRACE_ENV  # numpy: only when asked
+
+            self.group.env[TICK_TRACE_ENV] = str(Path(trace).resolve())
         self.names = children(args)
         self.restarts: dict[str, int] = dict.fromkeys(self.names, 0)
         self.timeout_s: float = getattr(args, "timeout", 20.0)
