@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +54,9 @@ def analyse(
     """The figures described in the module docstring, for one host's trace; `others`: the
     other hosts' traces of the same run, by name."""
     deadline = trace["deadline_s"]
-    keep = deadline >= (deadline[0] + skip_s if deadline.size else 0.0)
+    # Start-up is in the trace only if its ring never wrapped (a run shorter than its size).
+    wrapped = trace["meta"].get("ticks_total", deadline.size) > deadline.size
+    keep = deadline >= (deadline[0] + (0.0 if wrapped else skip_s) if deadline.size else 0.0)
     deadline, late_us_all = deadline[keep], trace["late_s"][keep] * 1e6
     busy_us, ran = trace["busy_s"][keep] * 1e6, trace["ran"][keep]
     names = [str(n) for n in trace["task_names"]]
@@ -165,18 +168,38 @@ def main(argv: list[str] | None = None) -> int:
     if not files:
         print(f"python -m bench.ticktrace: no *.npz tick traces in {args.folder}", file=sys.stderr)
         return 2
-    traces = {f.name: load(f) for f in files}
+    traces: dict[str, dict[str, Any]] = {}
+    for f in files:
+        try:
+            traces[f.name] = load(f)
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:  # cut short, say
+            print(
+                f"python -m bench.ticktrace: {f}: not a tick trace ({exc}); left out",
+                file=sys.stderr,
+            )
     result = {
-        name: analyse(
-            trace,
-            args.late_us,
-            args.skip_s,
-            {t["meta"].get("host", other): t for other, t in traces.items() if other != name},
-        )
+        name: analyse(trace, args.late_us, args.skip_s, _neighbours(name, traces))
         for name, trace in traces.items()
     }
     print(json.dumps(result, indent=2, default=float))
     return 0
+
+
+def _neighbours(name: str, traces: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """The other traces whose time spans overlap `name`'s (the same run), by host name, or by
+    file name where one host left more than one (a restart)."""
+    own = traces[name]["deadline_s"]
+    if not own.size:
+        return {}
+    hosts = [t["meta"].get("host") for t in traces.values()]
+    out: dict[str, dict[str, Any]] = {}
+    for other, t in traces.items():
+        span = t["deadline_s"]
+        if other == name or not span.size or span[-1] < own[0] or span[0] > own[-1]:
+            continue
+        host = t["meta"].get("host")
+        out[host if host and hosts.count(host) == 1 else other] = t
+    return out
 
 
 if __name__ == "__main__":

@@ -219,6 +219,7 @@ class SerialEndpoint:
         self._last_error_t: float | None = None
         self._last_hb_t: float | None = None
         self._token_gone_t: float | None = None  # when a tick first saw the peer's token gone
+        self._departures_seen = 0  # the wire's departures counted by then
         self._peer_hb: tuple[int, float] | None = None  # (peer t_us, our receive time)
         self._tx_baseline: int | None = None  # the peer's count before the frames we counted
         self._peer_tx_last = 0  # its count in its last heartbeat
@@ -232,6 +233,11 @@ class SerialEndpoint:
         self._n_sensors = n_sensors
         self._max_range_mm = round(robot.sonar.max_range_m * 1000)
 
+        if wire.polled and scheduler.sparse:
+            raise ValueError(
+                f"{name}: a polled wire needs a dense schedule (it is polled every tick); "
+                "a sparse host takes the wire's callback, which wakes it"
+            )
         if wire.polled:  # the wire's interrupt runs here, first in the receive's priority
             scheduler.add_periodic(
                 f"{name}-poll", scheduler.tick_s, lambda _tick: wire.poll(), priority=priority
@@ -570,7 +576,8 @@ class SerialEndpoint:
             # (an old transport closing after its successor opened) cannot hold the line down
             # while the peer talks.
             gone, hb = self._token_gone_t, self._last_hb_t
-            if gone is None or hb is None or hb <= gone + self.serial.heartbeat_period_s:
+            fresh = self.wire.departures != self._departures_seen  # not noted by a tick yet
+            if fresh or gone is None or hb is None or hb <= gone + self.serial.heartbeat_period_s:
                 return "down", f"{self.peer} liveliness token gone"
         if self._last_valid_t is None:
             return "down", "no valid frame yet"
@@ -587,9 +594,13 @@ class SerialEndpoint:
 
     def _update_state(self, now: float) -> None:
         s = self._s
-        if self.wire.peer_alive is False:
-            if self._token_gone_t is None:
+        wire = self.wire
+        if wire.peer_alive is False:
+            # A departure not seen before (also one after heartbeats overrode an older one):
+            # the line is down from now until the peer's heartbeats prove it there again.
+            if self._token_gone_t is None or wire.departures != self._departures_seen:
                 self._token_gone_t = now
+                self._departures_seen = wire.departures
         else:
             self._token_gone_t = None
         state, reason = self._state_at(now)

@@ -29,7 +29,8 @@ class Wire(Protocol):
     """Carries chunks of bytes to the other end and calls the receive interrupt with its chunks.
 
     `peer_alive` is True/False once the wire has seen the peer's liveliness come or go, None when
-    it cannot tell (the endpoint then relies on its down timeout alone).
+    it cannot tell (the endpoint then relies on its down timeout alone); `departures` counts the
+    times it saw it go, so that a new departure is told from one already seen.
 
     A `polled` wire calls the receive interrupt only from `poll`, which the endpoint's tick
     calls once a tick: what arrived waits in the wire's own bounded FIFO meanwhile (a UART's),
@@ -37,6 +38,7 @@ class Wire(Protocol):
     """
 
     peer_alive: bool | None
+    departures: int
     polled: bool
 
     def send(self, data: bytes) -> None:
@@ -263,6 +265,7 @@ class MemoryWire:
     def __init__(self) -> None:
         self.peer: MemoryWire | None = None
         self.peer_alive: bool | None = None
+        self.departures = 0
         self.polled = False  # `send` interrupts the peer at once
         self._irq: Receiver | None = None
         self.closed = False
@@ -282,6 +285,7 @@ class MemoryWire:
         self.closed = True
         if self.peer is not None:
             self.peer.peer_alive = False
+            self.peer.departures += 1
 
 
 def memory_line() -> tuple[MemoryWire, MemoryWire]:

@@ -62,6 +62,7 @@ class ZenohWire:
             else (keys.serial_down, keys.serial_up)
         )
         self.peer_alive: bool | None = None
+        self.departures = 0
         self._irq: Receiver | None = None
         # express: no batching, a chunk leaves at once (a UART does not wait). BLOCK: a UART
         # never loses bytes between its shift register and the cable; Zenoh's DROP did, on a busy
@@ -97,7 +98,10 @@ class ZenohWire:
             irq(sample.payload.to_bytes())
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        self.peer_alive = sample.kind == zenoh.SampleKind.PUT
+        alive = sample.kind == zenoh.SampleKind.PUT
+        if not alive:
+            self.departures += 1  # before the flag: a tick that sees False sees this one
+        self.peer_alive = alive
 
     def send(self, data: bytes) -> None:
         self._pub.put(data)

@@ -533,7 +533,7 @@ class TickStats:
 
 
 TICK_TRACE_ENV = "OMNILAB_TICK_TRACE"  # a folder: real hosts write their tick traces there
-TRACE_TICKS = 1 << 17  # the last 131,072 ticks (2.2 min at 1 kHz; ~10 MB with 16 tasks)
+TRACE_TICKS = 1 << 17  # the last 131,072 ticks (2.2 min at 1 kHz; 11-13 MB for 10-16 tasks)
 TRACE_JOBS = 1 << 15  # the last 32,768 offload stages (IPC-1: 15 a second) [stages]
 
 
@@ -583,10 +583,12 @@ class TickTrace:
         `meta` (JSON); returns the path."""
         n = min(self.count, self.deadline_s.size)
         order = (np.arange(n) + (self.count - n)) % self.deadline_s.size
-        stages = list(self.stages)
+        stages = self._stages_now()
         names = sorted({s[0] for s in stages})
         path.parent.mkdir(parents=True, exist_ok=True)
-        with path.open("wb") as out:
+        # Written aside and renamed: a host killed while writing leaves no truncated file.
+        part = path.with_name(path.name + ".part")
+        with part.open("wb") as out:
             np.savez(
                 out,
                 deadline_s=self.deadline_s[order],
@@ -601,7 +603,17 @@ class TickTrace:
                 stage_end_s=np.array([s[2] for s in stages], dtype=float),
                 meta=np.array(json.dumps({"ticks_total": self.count, **meta})),
             )
+        os.replace(part, path)
         return path
+
+    def _stages_now(self) -> list[tuple[str, float, float]]:
+        """A copy of the stages: a worker that would not stop may still append meanwhile."""
+        for _attempt in range(100):
+            try:
+                return list(self.stages)
+            except RuntimeError:  # the deque changed during the copy: take it again
+                continue
+        return []
 
 
 class Scheduler:
@@ -937,7 +949,7 @@ class Scheduler:
         assert trace is not None
         try:
             trace.save(path, [t.name for t in self._tasks], host=host, tick_s=self.tick_s)
-        except OSError as exc:  # the run is over: a trace that cannot be written is only lost
+        except Exception as exc:  # the run is over: a trace that cannot be written is only lost
             print(f"omnilab: tick trace not written to {path}: {exc}", file=sys.stderr)
 
     def stop(self) -> None:

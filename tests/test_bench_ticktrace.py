@@ -76,6 +76,15 @@ def test_late_ticks_are_told_by_task_set_tick_index_and_offload_work(tmp_path) -
     assert result["other_host_running"]["world"] == {"share_of_late": 1.0, "share_of_all": 0.1}
 
 
+def test_a_truncated_trace_is_left_out_with_a_word_and_the_rest_is_read(tmp_path, capsys) -> None:
+    # A host killed while writing (its file cut short) must not cost the others' analysis.
+    good = _made_up_trace(tmp_path)
+    (tmp_path / "ipc2-9.npz").write_bytes(good.read_bytes()[:1000])
+    assert main([str(tmp_path), "--skip-s", "1"]) == 0
+    out = capsys.readouterr()
+    assert list(json.loads(out.out)) == ["ipc1-1.npz"] and "ipc2-9.npz" in out.err
+
+
 def test_a_folder_without_traces_is_an_error_that_names_it(tmp_path, capsys) -> None:
     assert main([str(tmp_path)]) == 2
     assert str(tmp_path) in capsys.readouterr().err

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import pytest
@@ -9,7 +10,7 @@ import pytest
 from link.endpoint import SerialEndpoint
 from link.faults import parse_link_faults
 from link.frames import AckStatus, Message, SensorCtrl, SonarScan
-from link.line import memory_line
+from link.line import MemoryWire, memory_line
 from omnilab.robot import load_robot
 from omnilab.runtime import Scheduler, Tick, VirtualClock
 
@@ -197,6 +198,7 @@ def test_heartbeats_after_the_peers_token_went_bring_the_line_back() -> None:
     with_scans(p)
     p.sched.run(duration_s=0.5)
     p.ipc1.wire.peer_alive = False  # only IPC-1's wire hears of it; IPC-2 sends on
+    p.ipc1.wire.departures += 1
     p.sched.run(max_ticks=2)
     assert p.ipc1.state == "down" and "liveliness" in p.ipc1.stats.state_reason
     gone_t = p.clock.now()
@@ -204,10 +206,78 @@ def test_heartbeats_after_the_peers_token_went_bring_the_line_back() -> None:
     back = [t for t, s, _ in p.ipc1.stats.transitions if s == "up" and t > gone_t]
     hb = p.ipc1.serial.heartbeat_period_s
     assert back and back[0] - gone_t <= 2 * hb + 0.01, p.ipc1.stats.transitions
-    # A peer that closed sends nothing more: down, and it stays so.
+    # Then the peer really goes (a departure of its own, not the one seen before): down at
+    # once again, not only after the down timeout, and it stays so.
     p.ipc2.wire.close()
+    p.sched.run(max_ticks=2)
+    assert p.ipc1.state == "down" and "liveliness" in p.ipc1.stats.state_reason
     p.sched.run(duration_s=1.0)
     assert p.ipc1.state == "down"
+
+
+class PolledWire:
+    """IPC-1's end as a polled wire (as ZenohWire(polled=True)): the chunks the memory line
+    brings wait here until the tick polls; each poll notes the time of the tick it ran in."""
+
+    def __init__(self, inner: MemoryWire, clock: VirtualClock) -> None:
+        self.inner, self.clock = inner, clock
+        self.polled = True
+        self.waiting: list[bytes] = []
+        self.delivered_at: list[float] = []  # the times of the polls that handed chunks on
+        self._irq: Callable[[bytes], None] | None = None
+        inner.set_receiver(lambda chunk: self.waiting.append(chunk))
+
+    @property
+    def peer_alive(self) -> bool | None:
+        return self.inner.peer_alive
+
+    @property
+    def departures(self) -> int:
+        return self.inner.departures
+
+    def send(self, data: bytes) -> None:
+        self.inner.send(data)
+
+    def set_receiver(self, irq: Callable[[bytes], None]) -> None:
+        self._irq = irq
+
+    def poll(self) -> None:
+        if self.waiting and self._irq is not None:
+            self.delivered_at.append(self.clock.now())
+            chunks, self.waiting = self.waiting, []
+            for chunk in chunks:
+                self._irq(chunk)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def test_a_polled_wire_hands_each_scan_on_in_the_tick_that_polled_it() -> None:
+    # The poll task runs first at the receive's priority, so the receive task drains what
+    # the poll handed over in the same tick: every scan reaches IPC-1's handler at the time
+    # of a poll that delivered chunks (a receive before the poll would hand it on a tick later,
+    # when that poll has nothing). 1 s of scans every 20 ms: about 50 of them.
+    robot = load_robot()
+    clock = VirtualClock()
+    sched = Scheduler(clock, 0.001)
+    a, b = memory_line()
+    wire = PolledWire(a, clock)
+    ipc1 = SerialEndpoint(robot, "ipc1", wire, clock, sched, seed=1, name="l1")
+    ipc2 = SerialEndpoint(robot, "ipc2", b, clock, sched, seed=2, name="l2")
+    got: list[float] = []
+    ipc1.on_message = lambda m: got.append(clock.now()) if isinstance(m, SonarScan) else None
+    count = [0]
+
+    def scans(_tick: Tick) -> None:
+        count[0] += 1
+        ipc2.send(SonarScan(count[0], int(clock.now() * 1e6), (500,) * 8, 0xFF, 0xFF))
+
+    sched.add_periodic("scans", 0.02, scans, priority=20)
+    sched.run(duration_s=1.0)
+    assert len(got) >= 45
+    assert set(got) <= set(wire.delivered_at)
+    with pytest.raises(ValueError, match="dense"):  # a sparse host takes the callback
+        SerialEndpoint(robot, "ipc1", wire, clock, Scheduler(clock, 0.001, sparse=True))
 
 
 def test_duplicates_and_reordering_are_counted_and_never_handed_on() -> None:

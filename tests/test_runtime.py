@@ -383,7 +383,8 @@ def test_a_traced_run_writes_every_tick_and_each_offload_stage_on_one_clock(
     # of its ticks; the report posted at tick 50 is a generator of two stages, each traced once,
     # after that tick's deadline, on the deadlines' clock.
     monkeypatch.setenv(TICK_TRACE_ENV, str(tmp_path / "traces"))
-    sched = Scheduler(WallClock(), 0.001)
+    # Late ticks catch up, never resync: the 100 ticks stay 100 on a loaded machine too.
+    sched = Scheduler(WallClock(), 0.001, max_catchup_ticks=10**6)
     sched.add_periodic("servo", 0.001, lambda t: None, priority=2)
 
     def kinematics(_tick: Tick) -> None:
