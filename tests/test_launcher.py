@@ -157,6 +157,30 @@ def test_omnilab_up_without_console_stops_on_a_signal(processes, net_overrides, 
 
 @pytest.mark.integration
 @pytest.mark.timeout(120)
+def test_omnilab_up_without_console_killed_outright_takes_its_hosts_along(
+    processes, net_overrides, tmp_path
+):
+    """A script's `omnilab up --no-console` that dies without its handlers running (SIGKILL, a
+    crash) must not leave three hosts running: each was started with PR_SET_PDEATHSIG, so
+    the kernel sends it SIGTERM, and it stops as on any SIGTERM."""
+    sets = [a for o in net_overrides for a in ("--set", o)]
+    up = processes.start_omnilab(
+        "up", ["up", "--no-console", *sets, "--run-dir", str(tmp_path / "run")]
+    )
+    assert wait_for(lambda: "all processes up" in up.tail(), 60.0), up.tail()
+    pids = [int(p) for p in re.findall(r"is up \(pid (\d+)", up.tail())]
+    assert len(pids) == 3, up.tail()
+    try:
+        os.kill(up.pid, signal.SIGKILL)
+        assert wait_for(lambda: all(_zombie_or_gone(p) for p in pids), 20.0), pids
+    finally:  # a host left behind by a failure is stopped all the same
+        for pid in pids:
+            if not _zombie_or_gone(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(120)
 def test_omnilab_up_with_the_viewers_serves_them_and_stops_them_too(
     processes, net_overrides, tmp_path
 ):

@@ -110,7 +110,11 @@ class Supervisor:
     def __init__(self, args: argparse.Namespace, run_dir: Path):
         self.args = args
         self.run_dir = run_dir
-        self.group = ProcessGroup(run_dir)
+        # Without the console every child is started from the main thread, and none is
+        # restarted: each can die with this process (PR_SET_PDEATHSIG fires when the thread
+        # that started it ends), so an `up` killed outright (SIGKILL, a crash) leaves no host
+        # running. The console starts them from a worker thread that ends: not there.
+        self.group = ProcessGroup(run_dir, die_with_parent=bool(getattr(args, "no_console", False)))
         trace = getattr(args, "tick_trace", None)
         if trace:
             from omnilab.runtime import TICK_TRACE_ENV  # numpy: only when asked
