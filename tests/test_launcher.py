@@ -8,11 +8,12 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from omnilab.robot import Network
-from omnilab_app.launcher import ProcessGroup, free_port, loopback_overrides, wait_for
+from omnilab_app.launcher import Child, ProcessGroup, free_port, loopback_overrides, wait_for
 
 
 def _gone(pid: int) -> bool:
@@ -132,6 +133,21 @@ def test_omnilab_up_starts_nothing_once_stopped(tmp_path):
         sup.group.close(timeout_s=3.0)  # a child started by mistake is stopped all the same
 
 
+def _up_without_console(
+    processes: ProcessGroup, net_overrides: list[str], tmp_path: Path
+) -> tuple[Child, list[int]]:
+    """`omnilab up --no-console` on the test's free ports, once its three hosts are up; and
+    their pids, from its lines."""
+    sets = [a for o in net_overrides for a in ("--set", o)]
+    up = processes.start_omnilab(
+        "up", ["up", "--no-console", *sets, "--run-dir", str(tmp_path / "run")]
+    )
+    assert wait_for(lambda: "all processes up" in up.tail(), 60.0), up.tail()
+    pids = [int(p) for p in re.findall(r"is up \(pid (\d+)", up.tail())]
+    assert len(pids) == 3, up.tail()
+    return up, pids
+
+
 @pytest.mark.integration
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
@@ -140,13 +156,7 @@ def test_omnilab_up_without_console_stops_on_a_signal(processes, net_overrides, 
     three processes on SIGTERM, ctrl+c and a closed terminal. Its handler used to set a
     threading.Event that its main thread was waiting on: the handler, run on that thread inside
     the wait, blocked on the event's lock forever, and the platform ran on."""
-    sets = [a for o in net_overrides for a in ("--set", o)]
-    up = processes.start_omnilab(
-        "up", ["up", "--no-console", *sets, "--run-dir", str(tmp_path / "run")]
-    )
-    assert wait_for(lambda: "all processes up" in up.tail(), 60.0), up.tail()
-    pids = [int(p) for p in re.findall(r"is up \(pid (\d+)", up.tail())]
-    assert len(pids) == 3, up.tail()
+    up, pids = _up_without_console(processes, net_overrides, tmp_path)
     os.kill(up.pid, sig)
     # The children stop within the launcher's grace (5 s each at worst) and `up` returns.
     assert wait_for(lambda: up.popen.poll() is not None, 30.0), up.tail()
@@ -163,13 +173,7 @@ def test_omnilab_up_without_console_killed_outright_takes_its_hosts_along(
     """A script's `omnilab up --no-console` that dies without its handlers running (SIGKILL, a
     crash) must not leave three hosts running: each was started with PR_SET_PDEATHSIG, so
     the kernel sends it SIGTERM, and it stops as on any SIGTERM."""
-    sets = [a for o in net_overrides for a in ("--set", o)]
-    up = processes.start_omnilab(
-        "up", ["up", "--no-console", *sets, "--run-dir", str(tmp_path / "run")]
-    )
-    assert wait_for(lambda: "all processes up" in up.tail(), 60.0), up.tail()
-    pids = [int(p) for p in re.findall(r"is up \(pid (\d+)", up.tail())]
-    assert len(pids) == 3, up.tail()
+    up, pids = _up_without_console(processes, net_overrides, tmp_path)
     try:
         os.kill(up.pid, signal.SIGKILL)
         assert wait_for(lambda: all(_zombie_or_gone(p) for p in pids), 20.0), pids
