@@ -583,7 +583,8 @@ class TickTrace:
         `meta` (JSON); returns the path."""
         n = min(self.count, self.deadline_s.size)
         order = (np.arange(n) + (self.count - n)) % self.deadline_s.size
-        stages = self._stages_now()
+        # One C call under the GIL: a worker that would not stop cannot append in between.
+        stages = list(self.stages)
         names = sorted({s[0] for s in stages})
         path.parent.mkdir(parents=True, exist_ok=True)
         # Written aside and renamed: a host killed while writing leaves no truncated file.
@@ -605,15 +606,6 @@ class TickTrace:
             )
         os.replace(part, path)
         return path
-
-    def _stages_now(self) -> list[tuple[str, float, float]]:
-        """A copy of the stages: a worker that would not stop may still append meanwhile."""
-        for _attempt in range(100):
-            try:
-                return list(self.stages)
-            except RuntimeError:  # the deque changed during the copy: take it again
-                continue
-        return []
 
 
 class Scheduler:
