@@ -71,7 +71,11 @@ def ros_session_config(robot: Robot) -> zenoh.Config:
 
 
 class _Publisher:
-    """One topic's advanced publisher, its token, its GID and its sequence numbers."""
+    """One topic's advanced publisher, its token, its GID and its sequence numbers.
+
+    `put` may be called from several Zenoh threads at once (a source's callbacks are not
+    serialized across transports), so a lock makes numbering and sending one step: a ROS
+    subscriber sees the numbers in order, as rmw_zenoh's own publishers send them."""
 
     def __init__(self, session: zenoh.Session, node: NodeIdentity, entity_id: int, topic: RosTopic):
         endpoint = TopicEndpoint(topic.name, topic.type.dds_name, topic.type.type_hash, topic.qos)
@@ -80,6 +84,7 @@ class _Publisher:
         self.token_key = publisher_token(node, entity_id, endpoint)
         self.gid = entity_gid(self.token_key)
         self.sequence = 0
+        self._put_lock = threading.Lock()
         reliable = topic.qos.reliability is Reliability.RELIABLE
         reliability = zenoh.Reliability.RELIABLE if reliable else zenoh.Reliability.BEST_EFFORT
         self.pub: Any
@@ -122,9 +127,10 @@ class _Publisher:
             self.listener = self.pub.declare_matching_listener(on_status)
 
     def put(self, payload: bytes) -> None:
-        self.sequence += 1  # rmw_zenoh: the first sample is 1
-        attachment = encode_attachment(Attachment(self.sequence, time.time_ns(), self.gid))
-        self.pub.put(payload, attachment=attachment)
+        with self._put_lock:
+            self.sequence += 1  # rmw_zenoh: the first sample is 1
+            attachment = encode_attachment(Attachment(self.sequence, time.time_ns(), self.gid))
+            self.pub.put(payload, attachment=attachment)
 
     def close(self) -> None:
         if self.listener is not None:
