@@ -3,7 +3,7 @@
 Threads: the physics runs in the scheduler (main) thread; Zenoh callbacks run on Zenoh's threads.
 The drive/cmd callback only stores the latest payload (one reference store, no work); the
 physics task decodes it at the next tick. A sonar/ping query is only queued by its callback and
-answered by the scheduler thread at the next tick, between two physics steps; sim/world and
+answered off the tick by the offload worker, in a gap between two physics steps; sim/world and
 sim/edit take the plant's lock briefly, so nobody sees a world half-stepped.
 The watchdog counts in world time: a command not renewed within amplifier.watchdog_s zeroes the
 amplifiers, like the hardware watchdog of a PWM amplifier.
@@ -421,9 +421,15 @@ def run_world(
     session = open_session(robot.network, "world")
     declared: list[Any] = []
     try:
-        # Pings are answered by the physics thread at its next tick: casting a cone of rays
-        # takes a few hundred microseconds, which in a Zenoh thread would hold the plant's lock
-        # against the real-time tick (and leave it waiting on a thread of normal priority).
+        # Pings are answered by the world's offload worker, begun only in a gap of the physics
+        # tick's sleep (`Offload`) and between two physics steps (the plant's lock). Casting a
+        # cone of rays takes 300-500 us from cold caches: in a Zenoh thread it would hold the
+        # lock and the GIL whenever a query came, however near the tick's wake; in the tick
+        # itself (as it was) it ran 2-3 ms after each IPC-2 firing, just when IPC-2 paces onto
+        # the line the frame of the window that firing closed and IPC-1 receives it: three
+        # real-time ticks on two cores, and IPC-2's waited (105 of its 145 ticks more than
+        # 150 us late in a 30 s trace). On the worker, of normal priority, the other hosts'
+        # real-time ticks preempt it.
         pings: deque[zenoh.Query] = deque()
 
         def on_ping(query: zenoh.Query) -> None:
@@ -431,6 +437,9 @@ def run_world(
             ping_flag.set()
 
         def serve_pings(_tick: Tick) -> None:
+            sched.offload.post("sonar-pings", answer_pings)
+
+        def answer_pings() -> None:
             while pings:
                 query = pings.popleft()
                 try:
