@@ -19,15 +19,18 @@ import gc
 import json
 import math
 import os
+import struct
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+
+from omnilab.errors import UsageError
 
 
 class Clock(Protocol):
@@ -987,6 +990,71 @@ def _set_timer_slack(ns: int) -> bool:
 
 OTHER_THREADS_NICE = -20  # the host's normal threads while its tick thread is real-time
 
+# The CPU wake latency a real-time host asks of the kernel for as long as its tick runs (Linux
+# PM QoS: an open /dev/cpu_dma_latency holding a 32-bit value, dropped when it is closed or the
+# process ends; cyclictest does the same). On this machine's KVM an idle vCPU halts, and the
+# hypervisor wakes it late: an empty 1 kHz FIFO tick, 6 s windows alternated, p99 120-510 us
+# free, 47-95 us with 0 held; the platform, bench.platform --quick alternated, quiet: world
+# p99 150 -> 75-100 us, IPC-2 150-200 -> 100-150, IPC-1 100-150 -> 50-100, each host's CPU the
+# same (an idle CPU polling is the kernel's idle, not a process's time). The price is power: a
+# CPU that may not sleep deeply draws more, which a laptop on battery may not want, so
+# OMNILAB_CPU_WAKE_LATENCY_US sets the value (microseconds; 0 polls, a few tens still let a
+# laptop's shallow sleep states in) or "off" (no request).
+CPU_WAKE_LATENCY_ENV = "OMNILAB_CPU_WAKE_LATENCY_US"
+CPU_WAKE_LATENCY_US = 0
+PM_QOS_DEVICE = "/dev/cpu_dma_latency"
+_MAX_WAKE_LATENCY_US = 2_000_000_000  # the kernel's PM_QOS_DEFAULT_VALUE: no constraint
+
+
+def cpu_wake_latency_request(environ: Mapping[str, str] | None = None) -> int | None:
+    """The wake latency [us] to hold, from `CPU_WAKE_LATENCY_ENV` (None: "off"); a value that
+    is neither raises UsageError naming the variable."""
+    raw = (os.environ if environ is None else environ).get(CPU_WAKE_LATENCY_ENV)
+    if raw is None or raw.strip() == "":
+        return CPU_WAKE_LATENCY_US
+    text = raw.strip().lower()
+    if text == "off":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= _MAX_WAKE_LATENCY_US:
+        raise UsageError(
+            f"{CPU_WAKE_LATENCY_ENV}={raw!r}: expected 'off' or a whole number of microseconds "
+            f"from 0 to {_MAX_WAKE_LATENCY_US}"
+        )
+    return value
+
+
+def hold_cpu_wake_latency(
+    environ: Mapping[str, str] | None = None, device: str = PM_QOS_DEVICE
+) -> tuple[Callable[[], None], str]:
+    """Ask the kernel to keep every CPU within the requested wake latency until the returned
+    release is called (or the process ends); a few words on what happened. Never raises: a
+    host that cannot have it ticks on without it, and says why."""
+    try:
+        value = cpu_wake_latency_request(environ)
+    except UsageError as exc:
+        return _nothing, f"no CPU wake latency held ({exc})"
+    if value is None:
+        return _nothing, f"no CPU wake latency held ({CPU_WAKE_LATENCY_ENV}=off)"
+    try:
+        fd = os.open(device, os.O_WRONLY | os.O_CLOEXEC)
+    except OSError as exc:
+        return _nothing, f"no CPU wake latency held ({device}: {exc.strerror or exc})"
+    try:
+        os.write(fd, struct.pack("=i", value))
+    except OSError as exc:
+        os.close(fd)
+        return _nothing, f"no CPU wake latency held ({device}: {exc.strerror or exc})"
+
+    def release() -> None:
+        with contextlib.suppress(OSError):
+            os.close(fd)
+
+    return release, f"CPU wake latency held at {value} us"
+
 
 def _nothing() -> None:
     return None
@@ -1038,7 +1106,8 @@ def enter_realtime(priority: int) -> tuple[Callable[[], None], str]:
     neighbour keeps the tick waiting for that neighbour's time slice (beside two busy
     processes the world missed ticks by 50-100 ms, 95 times in 40 s). So the process's other
     threads get the highest normal weight, nice `OTHER_THREADS_NICE` (`_raise_other_threads`):
-    still not real-time, but first in line for a CPU among normal threads. Without root,
+    still not real-time, but first in line for a CPU among normal threads, and the kernel is
+    asked to keep idle CPUs quick to wake (`hold_cpu_wake_latency`). Without root,
     CAP_SYS_NICE or an rtprio limit (or with OMNILAB_NO_REALTIME set) the thread runs at normal
     priority with a 1 ns timer slack. The message says which happened.
     """
@@ -1047,6 +1116,7 @@ def enter_realtime(priority: int) -> tuple[Callable[[], None], str]:
     _set_timer_slack(1)
     policy = None
     undo_nice: Callable[[], None] = _nothing
+    release_wake: Callable[[], None] = _nothing
     if os.environ.get("OMNILAB_NO_REALTIME"):
         status = "real-time scheduling disabled by OMNILAB_NO_REALTIME (timer slack 1 ns)"
     else:
@@ -1060,6 +1130,8 @@ def enter_realtime(priority: int) -> tuple[Callable[[], None], str]:
             status = f"tick thread at SCHED_FIFO priority {priority}"
             undo_nice, raised = _raise_other_threads(OTHER_THREADS_NICE)
             status += f", {raised}"
+            release_wake, held = hold_cpu_wake_latency()
+            status += f", {held}"
         except (AttributeError, PermissionError, OSError) as exc:
             policy = None
             status = (
@@ -1069,6 +1141,7 @@ def enter_realtime(priority: int) -> tuple[Callable[[], None], str]:
 
     def restore() -> None:
         sys.setswitchinterval(old_interval)
+        release_wake()
         undo_nice()
         if policy is not None:
             with contextlib.suppress(OSError):

@@ -89,11 +89,20 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     return parser
 
 
+# The commands that start real-time hosts: their environment is checked here, at the edge,
+# before any host starts (inside a host a bad value is only reported, never raised).
+REALTIME_COMMANDS = frozenset({"sim", "ipc1", "ipc2", "up", "run"})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     words = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(words)
     args = parser.parse_args(words)
     try:
+        if args.command in REALTIME_COMMANDS and not getattr(args, "virtual", False):
+            from omnilab.runtime import cpu_wake_latency_request
+
+            cpu_wake_latency_request()
         code: int = args._module.run(args)
     except OmnilabError as exc:
         print(f"omnilab {args.command}: {exc.format_message()}", file=sys.stderr)

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from omnilab_app.cli import COMMANDS, main
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -52,3 +54,20 @@ def test_blackbox_without_ipc1_fails_naming_why_and_writes_nothing(tmp_path, net
     err = capsys.readouterr().err
     assert "no flight record" in err and "no reply from IPC-1" in err, err
     assert list((tmp_path / "out").iterdir()) == []
+
+
+@pytest.mark.parametrize("command", ["sim", "ipc1", "ipc2", "up"])
+def test_a_bad_wake_latency_stops_a_host_command_before_anything_starts(
+    command, monkeypatch, capsys
+):
+    # Checked at the edge: exit 2 with the variable and what it takes, no host started (the
+    # command's own run() is never reached, so nothing listens and nothing is written).
+    from omnilab.runtime import CPU_WAKE_LATENCY_ENV
+
+    monkeypatch.setenv(CPU_WAKE_LATENCY_ENV, "fast")
+    started = []
+    monkeypatch.setattr(f"omnilab_app.commands.{command}.run", lambda args: started.append(1))
+    assert main([command]) == 2
+    err = capsys.readouterr().err
+    assert f"omnilab {command}: {CPU_WAKE_LATENCY_ENV}='fast'" in err and "'off'" in err, err
+    assert started == []

@@ -4,6 +4,7 @@ wall-clock pacing sleeps rather than spins."""
 from __future__ import annotations
 
 import math
+import re
 import resource
 import threading
 import time
@@ -782,3 +783,114 @@ def test_a_phased_time_line_keeps_its_place_in_the_tick_through_a_resync():
     assert sched.deadline(3) == pytest.approx(12.8483, abs=1e-9)
     with pytest.raises(ValueError, match="phase_s"):
         Scheduler(clock, 0.001, phase_s=0.001)
+
+
+# -- the CPU wake latency a real-time host holds ---------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("raw", "expected"),
+    [(None, 0), ("", 0), ("0", 0), (" 25 ", 25), ("off", None), ("OFF", None)],
+)
+def test_wake_latency_request_reads_microseconds_or_off(raw: str | None, expected: int | None):
+    from omnilab.runtime import CPU_WAKE_LATENCY_ENV, cpu_wake_latency_request
+
+    environ = {} if raw is None else {CPU_WAKE_LATENCY_ENV: raw}
+    assert cpu_wake_latency_request(environ) == expected
+
+
+@pytest.mark.parametrize("raw", ["-1", "1.5", "fast", "2000000001"])
+def test_a_bad_wake_latency_names_the_variable_and_what_it_takes(raw: str):
+    from omnilab.errors import UsageError
+    from omnilab.runtime import CPU_WAKE_LATENCY_ENV, cpu_wake_latency_request
+
+    with pytest.raises(UsageError, match=rf"{CPU_WAKE_LATENCY_ENV}='{re.escape(raw)}'.*'off'"):
+        cpu_wake_latency_request({CPU_WAKE_LATENCY_ENV: raw})
+
+
+def _open_on(device: str) -> int:
+    """How many of this process's file descriptors are open on `device`."""
+    import os
+
+    fds = os.listdir("/proc/self/fd")
+    return sum(1 for fd in fds if _readlink(f"/proc/self/fd/{fd}") == device)
+
+
+def _readlink(path: str) -> str:
+    import os
+
+    try:
+        return os.readlink(path)
+    except OSError:
+        return ""
+
+
+def test_the_wake_latency_is_held_while_asked_and_dropped_on_release():
+    # Linux PM QoS: every open file of /dev/cpu_dma_latency is one request, the kernel keeps
+    # the smallest of them, a read gives that aggregate, and closing the file drops the request.
+    # So while held, the aggregate is at most the value asked (another holder may ask less),
+    # and the hold is one open file of this process, gone after the release.
+    import os
+    import struct
+
+    from omnilab.runtime import CPU_WAKE_LATENCY_ENV, PM_QOS_DEVICE, hold_cpu_wake_latency
+
+    if not os.access(PM_QOS_DEVICE, os.W_OK):  # not root: said, and nothing held
+        release, said = hold_cpu_wake_latency({CPU_WAKE_LATENCY_ENV: "7"})
+        assert said.startswith("no CPU wake latency held") and PM_QOS_DEVICE in said, said
+        assert _open_on(PM_QOS_DEVICE) == 0
+        return
+    before = _open_on(PM_QOS_DEVICE)
+    release, said = hold_cpu_wake_latency({CPU_WAKE_LATENCY_ENV: "7"})
+    try:
+        assert said == "CPU wake latency held at 7 us"
+        assert _open_on(PM_QOS_DEVICE) == before + 1
+        fd = os.open(PM_QOS_DEVICE, os.O_RDONLY)
+        try:
+            (aggregate,) = struct.unpack("=i", os.read(fd, 4))
+        finally:
+            os.close(fd)
+        assert 0 <= aggregate <= 7
+    finally:
+        release()
+    assert _open_on(PM_QOS_DEVICE) == before
+    release()  # a second release is harmless
+
+
+def test_no_wake_latency_is_held_when_off_or_without_the_device(tmp_path):
+    from omnilab.runtime import CPU_WAKE_LATENCY_ENV, hold_cpu_wake_latency
+
+    release, said = hold_cpu_wake_latency({CPU_WAKE_LATENCY_ENV: "off"})
+    assert said == f"no CPU wake latency held ({CPU_WAKE_LATENCY_ENV}=off)"
+    release()
+    missing = str(tmp_path / "no-such-device")
+    release, said = hold_cpu_wake_latency({}, device=missing)
+    assert said.startswith(f"no CPU wake latency held ({missing}: ") and "No such file" in said
+    release()
+    release, said = hold_cpu_wake_latency({CPU_WAKE_LATENCY_ENV: "soon"})
+    assert said.startswith("no CPU wake latency held (") and "'soon'" in said  # a host ticks on
+
+
+def test_a_realtime_run_holds_the_wake_latency_and_says_so():
+    import os
+
+    from omnilab.runtime import PM_QOS_DEVICE
+
+    held: list[int] = []
+    sched = Scheduler(WallClock(), 0.001)
+    sched.add_periodic("t", 0.001, lambda t: held.append(_open_on(PM_QOS_DEVICE)), priority=1)
+    before = _open_on(PM_QOS_DEVICE)
+    try:
+        sched.run(max_ticks=3, realtime_priority=10)
+    finally:
+        _unwatch_gc()
+    realtime = sched.stats.realtime
+    if "SCHED_FIFO" not in realtime or "without" in realtime or "disabled" in realtime:
+        assert "wake latency" not in realtime, realtime  # no real-time tick: nothing asked
+        return
+    if os.access(PM_QOS_DEVICE, os.W_OK):
+        assert "CPU wake latency held at 0 us" in realtime, realtime
+        assert held == [before + 1] * 3
+    else:
+        assert "no CPU wake latency held" in realtime, realtime
+    assert _open_on(PM_QOS_DEVICE) == before  # released with the policy
