@@ -16,6 +16,12 @@ sleep costs the work after it.
   core meanwhile evicts the thread's caches: rare work costs a multiple of its warm price, so
   warm benchmark loops (bench.ipc1_tick) underrate what a 5 Hz task costs in its tick.
 
+- **CPU wake latency** (`wake_latency`): the empty tick with the kernel asked to keep idle CPUs
+  within 0 us of waking, as a real-time host asks while it runs (`hold_cpu_wake_latency`), and
+  with `OMNILAB_CPU_WAKE_LATENCY_US=off`, alternated. With nothing held a halted vCPU waits for
+  the hypervisor to wake it; held, the idle CPU polls. `others_hold_us` says what the machine
+  kept meanwhile from other holders (a platform running beside: then "off" is not off).
+
 - **A GIL holder beside the tick** (`gil_holder`): the empty tick again, while a normal thread of
   its process holds the GIL for about a millisecond in one C call (JSON of a large dict) every
   5 ms, beside two CPU-bound processes, with that thread at nice 0 and at the nice the
@@ -46,7 +52,10 @@ import numpy as np
 from bench import bench_main, busy_processes, percentiles
 from bench.system import figure
 from omnilab.runtime import (
+    CPU_WAKE_LATENCY_ENV,
+    CPU_WAKE_LATENCY_US,
     OTHER_THREADS_NICE,
+    PM_QOS_DEVICE,
     SPARSE_PREWAKE_S,
     Scheduler,
     Tick,
@@ -127,6 +136,50 @@ def sparse_wake(
         "late_us": percentiles(a, (50, 99, 99.9)),
         "thread_cores": cpu / duration_s,
     }
+
+
+def machine_wake_latency_us() -> int | None:
+    """The CPU wake latency the kernel keeps now, the least of every holder's request (PM QoS;
+    2e9 when nobody holds one), or None where the device cannot be read (not root)."""
+    import struct
+
+    try:
+        fd = os.open(PM_QOS_DEVICE, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        (value,) = struct.unpack("=i", os.read(fd, 4))
+    except (OSError, struct.error):
+        return None
+    finally:
+        os.close(fd)
+    return int(value)
+
+
+@contextlib.contextmanager
+def _env(name: str, value: str) -> Any:
+    old = os.environ.get(name)
+    os.environ[name] = value
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = old
+
+
+def wake_latency(window_s: float, rounds: int) -> dict[str, list[dict[str, Any]]]:
+    """The empty tick with the hosts' CPU wake latency held and with none, alternated."""
+    out: dict[str, list[dict[str, Any]]] = {"off": [], "held": []}
+    for _round in range(rounds):
+        for key, value in (("off", "off"), ("held", str(CPU_WAKE_LATENCY_US))):
+            others = machine_wake_latency_us()
+            with _env(CPU_WAKE_LATENCY_ENV, value):
+                result = empty_tick(window_s)
+            result["others_hold_us"] = others
+            out[key].append(result)
+    return out
 
 
 class FloorProbe:
@@ -247,6 +300,7 @@ def idle_settings() -> dict[str, Any]:
         "cpuidle_governor": _read("/sys/devices/system/cpu/cpuidle/current_governor_ro"),
         "guest_halt_poll_ns": _read("/sys/module/haltpoll/parameters/guest_halt_poll_ns"),
         "kernel_cmdline_idle": [w for w in cmdline.split() if "halt" in w or "idle" in w],
+        "cpu_wake_latency_us": machine_wake_latency_us(),  # what other holders keep meanwhile
     }
 
 
@@ -261,6 +315,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         for prewake_s in (0.0, SPARSE_PREWAKE_S):
             key = f"prewake_{prewake_s * 1e6:.0f}us"
             sparse.setdefault(key, []).append(sparse_wake(window_s / 2, SPARSE_EVERY, prewake_s))
+    wake = wake_latency(window_s / 2, 2 if quick else 3)
     cold = cold_work(20 if quick else 100)
     holder: dict[str, Any] = {}
     with busy_processes(2):
@@ -291,6 +346,12 @@ def run(quick: bool = False) -> dict[str, Any]:
             )
             for key, runs in sparse.items()
         },
+        **{
+            f"empty tick p99, CPU wake latency {key}": figure(
+                max(r["late_us"]["p99"] for r in runs), "us", 100.0, "worst round; hosts' 100 us"
+            )
+            for key, runs in wake.items()
+        },
         "report cold/warm (200 ms)": figure(
             cold["cold_factor_200ms"], "x", None, "warm loops underrate rare work by this"
         ),
@@ -301,6 +362,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         "quiet": quiet,
         "one_busy": busy,
         "sparse_wake": sparse,
+        "wake_latency": wake,
         "cold": cold,
         "gil_holder": holder,
         "figures": figures,
