@@ -8,9 +8,10 @@ but IPC-2 has nothing to do on most ticks, so the scheduler only wakes for what 
 next firing or window close, the next tick of bytes to pace, the heartbeat, the status, a
 received chunk (the receive interrupt rings it), and the link's housekeeping.
 
-Pings never block the tick: a group is fired with a querier's `get(handler=callback)`; the
-callback (direct, on a Zenoh thread) only stores the reply's bytes for the ping being listened
-to. The sonar task decodes them when the window closes; a reply that comes later is thrown away.
+Pings never block the tick: a group is fired with a querier's `get` sent from the offload
+worker, its replies queued by Zenoh in a FIFO of that ping's own (no Python on Zenoh's thread).
+The sonar task drains and decodes them when the window closes; a reply that comes later is
+counted late and thrown away.
 
 Exit codes: 0 after SIGINT/SIGTERM or --duration; 3 when the world's liveliness token is not
 seen within --world-timeout (the world is not running, or on another endpoint); 2 for a bad
@@ -19,11 +20,13 @@ robot description or option.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from types import FrameType
 from typing import IO, Any
@@ -50,16 +53,29 @@ class WorldUnreachable(OmnilabError):
     exit_code = EXIT_WORLD_UNREACHABLE
 
 
+# Replies a ping's FIFO holds: one world answers each query, and a timeout adds an error reply.
+PING_REPLY_FIFO = 4
+STALE_PINGS = 8  # older pings whose late replies are still counted (the timeout is 2 windows)
+
+
 class ZenohPinger:
-    """Fires a group as one `sonar/ping` query; the reply callback only stores bytes. The
-    query goes through a querier declared once, not `session.get` with its key each time.
+    """Fires a group as one `sonar/ping` query; its replies wait in a FIFO of their own until
+    the sonar task takes them when the window closes. The query goes through a querier
+    declared once, not `session.get` with its key each time.
 
     `post` (the scheduler's offload) sends each query off the tick thread: `get` takes Zenoh's
     locks, which its own threads of normal priority hold too, so the real-time tick could wait
     behind one of them preempted (the sonar task was the longest task in most of IPC-2's
     overrunning ticks). The tick only notes which ping it awaits; the query leaves in the
     worker's next gap between ticks (about a millisecond; at most `OFFLOAD_MAX_DEFER_S`, 20 ms,
-    which still leaves the world's answer inside the 29 ms listening window)."""
+    which still leaves the world's answer inside the 29 ms listening window).
+
+    The replies are queued by Zenoh in Rust (a `FifoChannel`), not handed to a Python callback:
+    a callback takes the GIL on Zenoh's thread just when the world's answer comes, about 2 ms
+    after the firing, and IPC-2's tick at that deadline waited for it (traced idle runs: 217 of
+    the 233 ticks more than 90 us late fell 2 ms after a firing, where one tick in five of the
+    others does). The tick drains the FIFO when the window closes; replies that come after it,
+    or the timeout's error reply, are counted late when the next group fires."""
 
     def __init__(
         self,
@@ -72,45 +88,49 @@ class ZenohPinger:
             keys.sonar_ping, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE
         )
         self._post = post
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the tick's fire/take against the worker's send
         self._awaited: int | None = None
-        self._payloads: list[bytes] = []
+        self._replies: Any = None  # the awaited ping's FIFO, once its query has left
+        self._stale: deque[Any] = deque(maxlen=STALE_PINGS)  # older pings' FIFOs
         self.replies = 0
         self.late = 0  # replies after their window closed (or for an older ping)
         self.errors = 0  # error replies and undecodable payloads
         self.send_errors = 0
 
     def fire(self, ping_id: int, sensors: tuple[int, ...], t_s: float) -> None:
+        self._count_late()
         with self._lock:
-            self._awaited = ping_id
-            self._payloads = []
-
-        def on_reply(reply: zenoh.Reply) -> None:  # a Zenoh thread: store and return
-            ok = reply.ok
-            data = ok.payload.to_bytes() if ok is not None else None
-            with self._lock:
-                if ping_id != self._awaited:
-                    self.late += 1
-                elif data is None:
-                    self.errors += 1
-                else:
-                    self._payloads.append(data)
-
+            if self._replies is not None:
+                self._stale.append(self._replies)
+            self._awaited, self._replies = ping_id, None
         payload = encode_ping_request(sensors)
 
         def send() -> None:
             try:
-                self._querier.get(
-                    # Run on Zenoh's thread (it only stores bytes): a plain function would be
-                    # `indirect`, each get starting a Python thread of its own, which the tick
-                    # thread then waited for at every ping (Thread.start; py-spy, 34 a second).
-                    zenoh.handlers.Callback(on_reply, indirect=False),
-                    payload=payload,
+                replies = self._querier.get(
+                    zenoh.handlers.FifoChannel(PING_REPLY_FIFO), payload=payload
                 )
             except zenoh.ZError:
                 self.send_errors += 1
+                return
+            with self._lock:
+                if self._awaited == ping_id:
+                    self._replies = replies
+                else:  # its window closed before the query left: whatever comes is late
+                    self._stale.append(replies)
 
         self._post(send)
+
+    def _count_late(self) -> None:
+        """Count what reached the older pings' FIFOs; forget those Zenoh has closed."""
+        with self._lock:
+            stale = list(self._stale)
+        for replies in stale:
+            late, closed = _drain(replies)
+            self.late += len(late)
+            if closed:
+                with self._lock, contextlib.suppress(ValueError):
+                    self._stale.remove(replies)
 
     def undeclare(self) -> None:
         self._querier.undeclare()
@@ -119,7 +139,21 @@ class ZenohPinger:
         with self._lock:
             if ping_id != self._awaited:
                 return None
-            payloads, self._payloads, self._awaited = self._payloads, [], None
+            replies, self._awaited = self._replies, None
+            self._replies = None
+        if replies is None:  # the query has not left yet: `send` files it as stale
+            return None
+        got, closed = _drain(replies)
+        if not closed:
+            with self._lock:
+                self._stale.append(replies)
+        payloads = []
+        for reply in got:
+            ok = reply.ok
+            if ok is None:
+                self.errors += 1
+            else:
+                payloads.append(ok.payload.to_bytes())
         if not payloads:
             return None
         echoes: Echoes = {}
@@ -141,6 +175,19 @@ class ZenohPinger:
             "errors": self.errors,
             "send_errors": self.send_errors,
         }
+
+
+def _drain(replies: Any) -> tuple[list[zenoh.Reply], bool]:
+    """What a ping's FIFO holds now, and whether Zenoh has closed it (no more will come)."""
+    got: list[zenoh.Reply] = []
+    while True:
+        try:
+            reply = replies.try_recv()
+        except zenoh.ZError:  # empty and closed: the query is finished
+            return got, True
+        if reply is None:
+            return got, False
+        got.append(reply)
 
 
 def wait_for_world(
