@@ -9,6 +9,7 @@ given: 1, 2, 3... per publisher, with no repeat and no swap.
 from __future__ import annotations
 
 import threading
+import time
 
 import zenoh
 
@@ -57,7 +58,15 @@ def test_concurrent_puts_reach_the_wire_numbered_in_order() -> None:
             t.start()
         for t in threads:
             t.join(timeout=30)
+        # A Python function as the handler is called from a thread of zenoh-python's own,
+        # through a queue: the last samples may still be on their way when the puts return.
+        total = THREADS * PUTS_PER_THREAD
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline:
+            with lock:
+                if len(seen) >= total:
+                    break
+            time.sleep(0.01)
         sub.undeclare()
         publisher.close()
-    total = THREADS * PUTS_PER_THREAD
     assert seen == list(range(1, total + 1)), [(i, s) for i, s in enumerate(seen, 1) if s != i][:5]
